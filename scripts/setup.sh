@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# One-command setup: makes .venv (Python 3.11) with the engine, bpy for the extension tests and dev tools.
+# Idempotent: re-running only installs what is missing.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+
+# Keep bpy's user files and tool caches inside the project.
+export BLENDER_USER_RESOURCES="$ROOT/.cache/blender"
+export XDG_CACHE_HOME="$ROOT/.cache/xdg"
+mkdir -p "$BLENDER_USER_RESOURCES" "$XDG_CACHE_HOME"
+
+PY="${PYTHON:-}"
+if [ -z "$PY" ]; then
+  for cand in python3.11 python3; do
+    if command -v "$cand" >/dev/null 2>&1 && "$cand" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+      PY="$cand"; break
+    fi
+  done
+fi
+if [ -z "$PY" ]; then
+  echo "setup: Python 3.11 is required (PyPI bpy 5.0.1 supports only 3.11); set PYTHON=/path/to/python3.11" >&2
+  exit 1
+fi
+
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+VPY="$ROOT/.venv/bin/python"
+"$VPY" -m pip install --quiet --upgrade "pip>=23" >/dev/null
+
+# torch first and pinned: a bare 'torch' requirement would pull a CUDA build of several GB.
+if ! "$VPY" -c 'import torch, sys; sys.exit(torch.__version__.split("+")[0] != "2.13.0")' 2>/dev/null; then
+  "$VPY" -m pip install --quiet "torch==2.13.0"
+fi
+"$VPY" -m pip install --quiet -r "$ROOT/scripts/requirements.txt"
+"$VPY" -m pip install --quiet --no-deps -e "$ROOT"
+"$VPY" - <<'PYEOF'
+import numpy, scipy, cv2, torch, bpy
+print(f"setup: ok  numpy {numpy.__version__}  scipy {scipy.__version__}  opencv {cv2.__version__}  "
+      f"torch {torch.__version__}  bpy {bpy.app.version_string}")
+PYEOF

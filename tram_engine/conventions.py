@@ -1,0 +1,42 @@
+"""Coordinate conventions, written once.
+
+World (the result file, the Blender scene): right-handed, metres, +Z up (gravity along -Z),
+floor at z = 0.
+
+Camera axes in the result file: OpenCV (x right, y down, z forward). A camera pose is
+camera-to-world: a point X_c in camera t maps to X_w = R[t] @ X_c + C[t], where C[t] is the
+camera centre in the world.
+
+TRAM's gravity-aligned world is y-up: X_ours = A_YUP @ X_tram with A_YUP = Rx(+90 deg),
+(x, y, z) -> (x, -z, y). TRAM's raw SLAM world (first camera, OpenCV axes, y down) becomes ours
+with A_FIRST_CAMERA = Rx(-90 deg), (x, y, z) -> (x, z, -y): the first camera then looks along +Y.
+
+A Blender camera looks down its local -Z with +Y up: its world rotation is
+R_blender = R_opencv @ diag(1, -1, -1).
+
+SMPL's canonical body frame is Y up, facing +Z; a global orientation in the result file maps
+that frame into our world, so a standing person has a global orientation of about Rx(+90 deg).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+A_YUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+A_FIRST_CAMERA = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+OPENCV_TO_BLENDER_CAMERA = np.diag([1.0, -1.0, -1.0])
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def opencv_to_blender_camera_rotation(R_wc: np.ndarray) -> np.ndarray:
+    """Camera-to-world rotation with OpenCV axes -> the Blender camera object's world rotation."""
+    return np.asarray(R_wc, dtype=np.float64) @ OPENCV_TO_BLENDER_CAMERA
+
+
+def project_points(points_world: np.ndarray, R_wc: np.ndarray, C: np.ndarray,
+                   intrinsics: np.ndarray) -> np.ndarray:
+    """Pinhole projection (OpenCV axes) of world points (...,N,3) to pixels (...,N,2)."""
+    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    Xc = np.einsum("...ji,...nj->...ni", R_wc, points_world - C[..., None, :])
+    z = Xc[..., 2]
+    return np.stack([fx * Xc[..., 0] / z + cx, fy * Xc[..., 1] / z + cy], axis=-1)

@@ -1,0 +1,17 @@
+"""The SMPL kinematic tree: joint names, parents, forward kinematics, rest skeletons (numpy)."""
+
+from .smpl_tree import (
+    SMPL_JOINT_NAMES,
+    SMPL_PARENTS,
+    NUM_JOINTS,
+    LEFT_FOOT_JOINTS,
+    RIGHT_FOOT_JOINTS,
+    forward_kinematics,
+    local_from_global,
+    template_rest_joints,
+)
+
+__all__ = [
+    "SMPL_JOINT_NAMES", "SMPL_PARENTS", "NUM_JOINTS", "LEFT_FOOT_JOINTS", "RIGHT_FOOT_JOINTS",
+    "forward_kinematics", "local_from_global", "template_rest_joints",
+]
