@@ -56,6 +56,68 @@ def _cmd_import_tram(args) -> int:
     return 0
 
 
+def _cmd_models(args) -> int:
+    from .models import model_status
+
+    rows = model_status(args.models, verify=not args.no_verify)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for row in rows:
+        state = "present" if row["present"] else "missing"
+        if row.get("checksum_ok") is False:
+            state = "CHECKSUM MISMATCH"
+        print(f"{row['backend']:<6}{row['stage']:<8}{row['name']:<14}{state:<10}{row['path']}")
+        if not row["present"]:
+            print(f"{'':<28}get it from: {row['source']}")
+    return 0
+
+
+def _cmd_doctor(args) -> int:
+    import platform
+
+    from .models import model_status
+
+    packages = {}
+    for name in ("numpy", "scipy", "cv2", "tqdm", "torch"):
+        try:
+            module = __import__(name)
+            info = getattr(module, "__version__", "installed")
+            if name == "torch":
+                extra = []
+                if module.cuda.is_available():
+                    extra.append(f"cuda {module.version.cuda}: {module.cuda.get_device_name(0)}")
+                if getattr(module.backends, "mps", None) and module.backends.mps.is_available():
+                    extra.append("mps")
+                info += f" ({', '.join(extra) or 'cpu only'})"
+            packages[name] = info
+        except ImportError:
+            packages[name] = "not installed"
+    report = {
+        "engine_version": __version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "packages": packages,
+        "models": model_status(args.models, verify=False),
+        "commands": sorted(build_parser().tram_commands),
+        "notes": [],
+    }
+    if "reconstruct" not in report["commands"]:
+        report["notes"].append("this engine version has no video pipeline yet (`tram reconstruct`); "
+                               "import results and TRAM folders instead")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"tram_engine {__version__}, Python {report['python']} ({report['platform']})")
+        for name, info in packages.items():
+            print(f"  {name:<7}{info}")
+        for row in report["models"]:
+            print(f"  {row['backend']}/{row['name']}: {'present' if row['present'] else 'missing'} ({row['path']})")
+        for note in report["notes"]:
+            print(f"note: {note}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tram", description="Video of a person -> metric 3D camera and SMPL motion (TRAM).")
@@ -85,6 +147,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="frame rate when no video is given")
     p.add_argument("--smpl", help="SMPL model file (SMPL_NEUTRAL.pkl or .npz) for exact joints")
     p.set_defaults(func=_cmd_import_tram)
+
+    p = sub.add_parser("models", help="list the model files each backend needs and whether they are present")
+    p.add_argument("--models", help="models folder (default: $TRAM_MODELS_DIR or ~/.cache/tram/models)")
+    p.add_argument("--no-verify", action="store_true", help="skip checksums")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_models)
+
+    p = sub.add_parser("doctor", help="report the installed packages, devices and model files")
+    p.add_argument("--models", help="models folder")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_doctor)
+    parser.tram_commands = list(sub.choices)
     return parser
 
 

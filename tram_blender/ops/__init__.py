@@ -1,0 +1,15 @@
+"""Operators: import a result or an official TRAM folder, reconstruct from a strip, export, check engine."""
+
+from . import check_engine, export_take, import_result, reconstruct
+
+_modules = (import_result, reconstruct, export_take, check_engine)
+
+
+def register():
+    for module in _modules:
+        module.register()
+
+
+def unregister():
+    for module in reversed(_modules):
+        module.unregister()

@@ -1,0 +1,234 @@
+"""Reconstruct Human: run the engine on the active strip or clip, then build the take.
+
+Interactive: a modal operator polls the engine process on a 0.1 s timer, shows progress, and
+Esc cancels (child ended, scene untouched). Background mode (`blender -b`, PyPI bpy): the same
+operator runs synchronously, since modal handlers and timers never run there.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+from bpy.props import FloatProperty, StringProperty
+
+from .._engine import contract
+from ..jobs import EngineJob, engine_command
+from ..scene.build import BuildOptions, build_take
+from ..settings import cache_dir, get_settings
+from ..sources import VideoSource, active_video_source
+
+
+@dataclass
+class ReconstructRequest:
+    source: VideoSource
+    output: str
+    command: list
+
+
+def make_request(context, source: VideoSource, settings) -> ReconstructRequest:
+    if not settings.engine_python:
+        raise RuntimeError("no engine Python set: choose the Python that has tram_engine installed in the "
+                           "TRAM add-on preferences (Engine Python)")
+    if not os.path.isfile(source.path):
+        raise RuntimeError(f"{source.path}: video file not found")
+    stem = Path(source.path).stem
+    out_dir = Path(cache_dir(settings)) / stem
+    output = str(out_dir / f"{stem}_{source.first_frame}-{source.end_frame}.npz")
+    args = ["reconstruct", source.path, "-o", output, "--progress", "json",
+            "--start", str(source.first_frame), "--end", str(source.end_frame),
+            "--backend", settings.backend, "--device", settings.device]
+    if settings.models_dir:
+        args += ["--models", settings.models_dir]
+    if settings.person_height > 0:
+        args += ["--height", f"{settings.person_height:.3f}"]
+    return ReconstructRequest(source, output, engine_command(settings.engine_python, *args))
+
+
+class ReconstructSession:
+    """One engine run and its import; kept outside the operator so a file load can end it."""
+
+    def __init__(self, request: ReconstructRequest):
+        self.request = request
+        self.job = EngineJob(request.command)
+        self.built = None
+        self.result = None
+        self.error = ""
+
+    def start(self):
+        self.job.start()
+
+    def tick(self, context) -> str:
+        """'RUNNING', 'FINISHED' (take built) or 'FAILED' (self.error says why)."""
+        running = self.job.poll()
+        _show(context, self.job.state.fraction, self.job.state.status_text, running)
+        if running:
+            return "RUNNING"
+        if self.job.cancelled:
+            self.error = "cancelled"
+            return "FAILED"
+        if self.job.returncode != 0 or self.job.state.error:
+            self.error = self.job.state.error or f"engine exited with code {self.job.returncode}"
+            return "FAILED"
+        path = self.job.state.result or self.request.output
+        try:
+            self.result = contract.load_result(path)
+            self.built = build_take(context, self.result,
+                                    BuildOptions(frame_offset=self.request.source.frame_offset,
+                                                 smpl_model_path=get_settings(context).smpl_model))
+        except contract.ResultFileError as exc:
+            self.error = str(exc)
+            return "FAILED"
+        return "FINISHED"
+
+    def cancel(self, context=None):
+        self.job.cancel()
+        if context is not None:
+            _show(context, 0.0, "", False)
+
+
+def _show(context, fraction, text, running):
+    wm = context.window_manager
+    wm.tram_progress = fraction
+    wm.tram_status = text
+    wm.tram_running = running
+    workspace = getattr(context, "workspace", None)
+    if workspace is not None and not bpy.app.background:
+        workspace.status_text_set(text if running else None)
+    for window in getattr(wm, "windows", []):
+        for area in window.screen.areas:
+            if area.type in {"VIEW_3D", "SEQUENCE_EDITOR", "CLIP_EDITOR"}:
+                area.tag_redraw()
+
+
+_active: list[ReconstructSession] = []
+
+
+class TRAM_OT_reconstruct(bpy.types.Operator):
+    """Reconstruct the person and the camera from the active movie strip or clip (Esc cancels)"""
+
+    bl_idname = "tram.reconstruct"
+    bl_label = "Reconstruct Human"
+    bl_options = {"REGISTER"}
+
+    video: StringProperty(name="Video", subtype="FILE_PATH",
+                          description="Video to process instead of the active strip / clip")
+    person_height: FloatProperty(name="Person Height", default=0.0, min=0.0, max=2.5, unit="LENGTH",
+                                 description="The person's height in metres (0 = use the preferences)")
+
+    _timer = None
+
+    def _request(self, context) -> ReconstructRequest:
+        settings = get_settings(context)
+        if self.person_height > 0:
+            settings.person_height = self.person_height
+        if self.video:
+            path = bpy.path.abspath(self.video)
+            source = VideoSource(path, Path(path).stem, 0, 0, 1, 0.0)
+        else:
+            source = active_video_source(context)
+            if source is None:
+                raise RuntimeError("select a movie strip in the Sequencer or open a movie clip first")
+        request = make_request(context, source, settings)
+        if source.end_frame == 0:  # a plain file: let the engine take every frame
+            i = request.command.index("--start")
+            del request.command[i:i + 4]
+        return request
+
+    def execute(self, context):
+        if _active:
+            self.report({"ERROR"}, "a TRAM reconstruction is already running")
+            return {"CANCELLED"}
+        try:
+            session = ReconstructSession(self._request(context))
+        except RuntimeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        session.start()
+        try:
+            session.job.wait(on_update=lambda state: print(state.status_text, flush=True)
+                             if bpy.app.background else None)
+        except KeyboardInterrupt:
+            session.cancel(context)  # the child has its own process group: end it too
+            raise
+        return self._finish(context, session, session.tick(context))
+
+    def invoke(self, context, event):
+        if bpy.app.background:
+            return self.execute(context)
+        if _active:
+            self.report({"ERROR"}, "a TRAM reconstruction is already running")
+            return {"CANCELLED"}
+        try:
+            session = ReconstructSession(self._request(context))
+        except RuntimeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        session.start()
+        _active.append(session)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        session = _active[0] if _active else None
+        if session is None:
+            return self._stop(context, {"CANCELLED"})
+        if event.type == "ESC":
+            session.cancel(context)
+            self.report({"WARNING"}, "TRAM: reconstruction cancelled; the scene is unchanged")
+            return self._stop(context, {"CANCELLED"})
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        state = session.tick(context)
+        if state == "RUNNING":
+            return {"PASS_THROUGH"}
+        return self._stop(context, self._finish(context, session, state))
+
+    def _stop(self, context, outcome):
+        if self._timer is not None:
+            context.window_manager.event_timer_remove(self._timer)
+            self._timer = None
+        _active.clear()
+        _show(context, 0.0, "", False)
+        return outcome
+
+    def _finish(self, context, session, state):
+        for warning in session.job.state.warnings:
+            self.report({"WARNING"}, warning)
+        if state == "FINISHED":
+            self.report({"INFO"}, f"TRAM: built take '{session.built.take}' with {len(session.built.armatures)} "
+                                  "people")
+            return {"FINISHED"}
+        self.report({"ERROR"}, f"TRAM: {session.error}")
+        return {"CANCELLED"}
+
+
+@bpy.app.handlers.persistent
+def _cancel_on_load(*_args):
+    for session in _active:
+        session.cancel()
+    _active.clear()
+
+
+def register():
+    wm = bpy.types.WindowManager
+    wm.tram_progress = FloatProperty(name="TRAM Progress", min=0.0, max=1.0, subtype="FACTOR")
+    wm.tram_status = StringProperty(name="TRAM Status")
+    wm.tram_running = bpy.props.BoolProperty(name="TRAM Running")
+    bpy.utils.register_class(TRAM_OT_reconstruct)
+    bpy.app.handlers.load_pre.append(_cancel_on_load)
+
+
+def unregister():
+    if _cancel_on_load in bpy.app.handlers.load_pre:
+        bpy.app.handlers.load_pre.remove(_cancel_on_load)
+    _cancel_on_load()
+    bpy.utils.unregister_class(TRAM_OT_reconstruct)
+    wm = bpy.types.WindowManager
+    for name in ("tram_progress", "tram_status", "tram_running"):
+        if hasattr(wm, name):
+            delattr(wm, name)

@@ -1,0 +1,1 @@
+"""Scene building from a result file: camera, armatures, actions, mesh, ground."""
