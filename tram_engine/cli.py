@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+import numpy as np
+
 from . import __version__
 
 
@@ -54,6 +56,71 @@ def _cmd_import_tram(args) -> int:
     print(format_summary(summarize(result)))
     print(f"wrote {args.output}")
     return 0
+
+
+def _parse_floats(text: str, count: int, what: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != count:
+        raise ValueError(f"{what} takes {count} comma-separated numbers, got {text!r}")
+    return values
+
+
+def _cmd_camera(args) -> int:
+    from .camera import estimate_camera
+    from .camera.inputs import find, index_folder, read_depth, read_mask
+    from .metrics.trajectory import write_tum
+    from .video import open_frames
+
+    source = open_frames(args.input, fps=args.fps, pattern=args.pattern)
+    start, end = args.start, min(args.end or source.frame_count, source.frame_count)
+    if not 0 <= start < end:
+        raise ValueError(f"{args.input}: frame range {start}..{end} is empty (the input has {source.frame_count})")
+    reporter = _reporter(args)
+    frames = [img for _, img in source.frames(start, end)]
+    masks = None
+    if args.masks:
+        table = index_folder(args.masks, (".png",))
+        masks = []
+        for i in range(start, end):
+            path = find(table, source.names[i], i)
+            masks.append(read_mask(path) if path else None)
+        if all(m is None for m in masks):
+            raise ValueError(f"{args.masks}: no mask PNG matches the frame names (e.g. {source.names[start]})")
+    depth = None
+    if args.depth:
+        table = index_folder(args.depth, (".png", ".npy"))
+        depth = {}
+        for i in range(start, end):
+            path = find(table, source.names[i], i)
+            if path:
+                depth[i] = read_depth(path)
+        if not depth:
+            raise ValueError(f"{args.depth}: no depth file matches the frame names (e.g. {source.names[start]})")
+    intrinsics = _parse_floats(args.intrinsics, 4, "--intrinsics") if args.intrinsics else None
+    est = estimate_camera(frames, masks, intrinsics=intrinsics, focal=args.focal, depth_maps=depth,
+                          backend=args.backend, reporter=reporter, start=start, depth_source="depth:given")
+    fps = source.fps
+    stamps = (np.arange(start, end) / fps) if fps else np.arange(start, end, dtype=np.float64)
+    write_tum(args.output, stamps, est.t, est.R)
+    for warning in est.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    print(f"focal {est.intrinsics[0]:.2f} px ({est.focal_source}); "
+          f"{'static camera; ' if est.static else ''}scale {est.scale:.5f} ({est.scale_source}); "
+          f"{int(est.valid.sum())}/{len(est.valid)} frames registered")
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _reporter(args):
+    from .progress import JsonLinesReporter, NullReporter, TqdmReporter
+
+    mode = getattr(args, "progress", "bar")
+    if mode == "json":
+        return JsonLinesReporter(job=args.command)
+    return TqdmReporter() if mode == "bar" and sys.stderr.isatty() else NullReporter()
 
 
 def _cmd_models(args) -> int:
@@ -148,6 +215,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--smpl", help="SMPL model file (SMPL_NEUTRAL.pkl or .npz) for exact joints")
     p.set_defaults(func=_cmd_import_tram)
 
+    p = sub.add_parser("camera", help="camera trajectory of a video or frame folder (TUM format)")
+    p.add_argument("input", help="video file or folder of frames (sorted by name)")
+    p.add_argument("-o", "--output", required=True, help="trajectory file to write (TUM: t tx ty tz qx qy qz qw)")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels")
+    group.add_argument("--focal", type=float, help="focal length in pixels (principal point at the centre)")
+    p.add_argument("--masks", help="folder of person masks: one 8-bit PNG per frame, non-zero = person")
+    p.add_argument("--depth", help="folder of metric depth per frame (16-bit PNG mm, or .npy metres): metric scale")
+    p.add_argument("--backend", default="lite", choices=("lite",))
+    p.add_argument("--fps", type=float, help="frame rate of a frame folder (timestamps = index / fps)")
+    p.add_argument("--pattern", help="glob for frame files in a folder, e.g. '*.color.jpg'")
+    p.add_argument("--start", type=int, default=0)
+    p.add_argument("--end", type=int, default=0, help="exclusive; 0 = to the end")
+    p.add_argument("--progress", choices=("bar", "json", "none"), default="bar")
+    p.set_defaults(func=_cmd_camera)
+
     p = sub.add_parser("models", help="list the model files each backend needs and whether they are present")
     p.add_argument("--models", help="models folder (default: $TRAM_MODELS_DIR or ~/.cache/tram/models)")
     p.add_argument("--no-verify", action="store_true", help="skip checksums")
@@ -173,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("tram: cancelled", file=sys.stderr)
         return 130
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, RuntimeError) as exc:
         # Library errors name the file and field; show them without a traceback.
         print(f"tram {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -1,5 +1,6 @@
 """Video stage: reading frames and metadata (fps is always read from the file, never assumed)."""
 
-from .probe import VideoInfo, VideoError, probe_video
+from .probe import VideoError, VideoInfo, probe_video
+from .reader import FrameSource, open_frames
 
-__all__ = ["VideoInfo", "VideoError", "probe_video"]
+__all__ = ["VideoInfo", "VideoError", "probe_video", "FrameSource", "open_frames"]

@@ -1,0 +1,145 @@
+"""Lite camera backend (masked COLMAP SfM + tracked PnP) on real and synthetic frames."""
+
+import copy
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import shared_data
+from tram_engine.camera import estimate_camera
+from tram_engine.camera.keyframes import select_keyframes
+from tram_engine.camera.pipeline import apply_depth_scale
+from tram_engine.geometry import umeyama
+from tram_engine.metrics.trajectory import Trajectory, absolute_trajectory_error
+from tram_engine.video import VideoError, open_frames
+
+
+def _traj(P):
+    return Trajectory(np.arange(len(P), dtype=float), P, np.tile(np.eye(3), (len(P), 1, 1)))
+
+
+@pytest.fixture(scope="module")
+def sevenscenes():
+    root = shared_data("sevenscenes_rgbd_subset", "frames")
+    frames = [cv2.imread(str(root / f"frame-{i:06d}.color.jpg")) for i in range(150)]
+    gt = np.array([np.loadtxt(root / f"frame-{i:06d}.pose.txt") for i in range(150)])
+    depth = {}
+    for i in range(150):
+        raw = cv2.imread(str(root / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+        d = raw.astype(np.float32) / 1000.0
+        d[(raw == 0) | (raw == 65535)] = 0
+        depth[i] = d
+    est = estimate_camera(frames, intrinsics=[585, 585, 320, 240])
+    return est, gt, depth
+
+
+def test_sevenscenes_ate_sim3_under_2cm(sevenscenes):
+    est, gt, _ = sevenscenes
+    assert est.valid.all() and len(est.t) == 150
+    stats = absolute_trajectory_error(_traj(est.t), _traj(gt[:, :3, 3]), "sim3", by_index=True)
+    assert stats["rmse"] <= 0.020
+
+
+def test_sevenscenes_metric_with_sensor_depth(sevenscenes):
+    est, gt, depth = sevenscenes
+    scaled = copy.deepcopy(est)
+    apply_depth_scale(scaled, depth, None, "depth:sensor")
+    stats = absolute_trajectory_error(_traj(scaled.t), _traj(gt[:, :3, 3]), "se3", by_index=True)
+    assert stats["rmse"] <= 0.04   # ATE-S: metric, no scale correction
+    assert scaled.scale_source == "depth:sensor"
+
+
+def test_sevenscenes_scale_survives_noise_and_outliers(sevenscenes, rng):
+    est, gt, depth = sevenscenes
+    true_scale = umeyama(est.t, gt[:, :3, 3], with_scale=True).s
+    noisy = {}
+    for i, d in depth.items():
+        n = d * rng.normal(1.0, 0.10, size=d.shape).astype(np.float32)   # 10% multiplicative noise
+        out = rng.uniform(size=d.shape) < 0.05                            # 5% outlier pixels
+        n[out] = rng.uniform(0.1, 9.0, size=out.sum())
+        n[d == 0] = 0
+        noisy[i] = n
+    scaled = copy.deepcopy(est)
+    apply_depth_scale(scaled, noisy, None, "depth:noisy")
+    assert abs(scaled.scale / true_scale - 1) <= 0.03
+
+
+def test_world_is_gravity_aligned_with_floor_below(sevenscenes):
+    est, _, _ = sevenscenes
+    assert est.gravity_aligned
+    assert np.all(est.t[:, 2] > 0)                      # cameras above the floor
+    np.testing.assert_allclose(est.t[0, :2], 0, atol=1e-9)
+    fwd = est.R[0][:, 2]
+    assert fwd[0] == pytest.approx(0, abs=1e-9) and fwd[1] > 0   # first camera looks along +Y
+
+
+def _textured(rng, h=240, w=320):
+    base = rng.uniform(0, 255, size=(h // 8, w // 8)).astype(np.float32)
+    img = cv2.resize(base, (w * 2, h * 2), interpolation=cv2.INTER_CUBIC)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_static_camera_is_detected(rng):
+    scene = _textured(rng)
+    frames = []
+    for i in range(20):
+        noise = rng.normal(0, 2, size=(240, 320))
+        crop = np.clip(scene[:240, :320] + noise, 0, 255).astype(np.uint8)
+        frames.append(cv2.cvtColor(crop, cv2.COLOR_GRAY2BGR))
+    est = estimate_camera(frames, focal=300.0)
+    assert est.static and est.valid.all()
+    np.testing.assert_allclose(est.R[5], est.R[0])
+    np.testing.assert_allclose(est.t, est.t[0:1].repeat(20, 0))
+
+
+def test_keyframes_follow_motion(rng):
+    scene = _textured(rng)
+    grays = [scene[:240, 2 * i:2 * i + 320].copy() for i in range(60)]   # 2 px per frame pan
+    sel = select_keyframes(grays)
+    gaps = np.diff(sel.keyframes)
+    assert not sel.static
+    # threshold 0.025 * 320 = 8 px: a keyframe once the image moved more than that (5 frames of 2 px)
+    assert np.all(gaps <= 5) and np.all(gaps[:-1] >= 3) and np.median(gaps) == 5
+
+
+def test_blank_and_fully_masked_frames_are_refused(rng):
+    blank = [np.zeros((120, 160, 3), np.uint8) for _ in range(5)]
+    with pytest.raises(ValueError, match="blank"):
+        estimate_camera(blank, focal=100.0)
+    scene = _textured(rng)
+    frames = [cv2.cvtColor(scene[:240, i:i + 320], cv2.COLOR_GRAY2BGR) for i in range(0, 50, 10)]
+    masks = [np.ones((240, 320), np.uint8) for _ in frames]
+    with pytest.raises(ValueError, match="masks cover the whole image"):
+        estimate_camera(frames, masks, focal=300.0)
+    with pytest.raises(ValueError, match="no frames"):
+        estimate_camera([], focal=300.0)
+
+
+def test_unreadable_video(tmp_path):
+    bad = tmp_path / "clip.mp4"
+    bad.write_bytes(b"\x00" * 100)
+    with pytest.raises(VideoError, match="clip.mp4"):
+        open_frames(bad)
+    with pytest.raises(VideoError, match="not found"):
+        open_frames(tmp_path / "missing.mp4")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(VideoError, match="no image frames"):
+        open_frames(tmp_path / "empty")
+
+
+def test_cli_camera_writes_tum(tmp_path, capsys):
+    from tram_engine.cli import main
+
+    root = shared_data("sevenscenes_rgbd_subset", "frames")
+    out = tmp_path / "traj.txt"
+    code = main(["camera", str(root), "--pattern", "*.color.jpg", "--intrinsics", "585,585,320,240", "--fps", "30",
+                 "--end", "40", "--depth", str(root), "--progress", "none", "-o", str(out)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "focal 585.00 px (user)" in text and "depth:given" in text
+    rows = np.loadtxt(out)
+    assert rows.shape == (40, 8)
+    np.testing.assert_allclose(rows[:, 0], np.arange(40) / 30, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(rows[:, 4:], axis=1), 1, atol=1e-6)
+    assert main(["camera", str(root), "-o", str(out), "--intrinsics", "1,2"]) == 2

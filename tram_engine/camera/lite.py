@@ -1,0 +1,430 @@
+"""Lite camera backend: masked COLMAP SfM on keyframes, then every other frame by tracked PnP.
+
+TRAM removes human pixels from both the SLAM input and its bundle adjustment. Here the person
+masks (dilated) are COLMAP feature masks, so no keypoint, match or BA residual comes from a
+person. Only keyframes are mapped (selected by image motion); the frames between them are
+registered against the map: the keyframe's map observations are tracked with Lucas-Kanade and
+the pose solved by RANSAC PnP, starting from the interpolated pose. Frames that cannot be
+registered keep the interpolated pose and are flagged invalid, never dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..geometry import matrix_to_quat, quat_to_matrix
+from ..progress import NullReporter
+from .base import CameraEstimate
+from .keyframes import select_keyframes
+
+log = logging.getLogger(__name__)
+
+PROCESS_WIDTH = 640          # frames are mapped at most this wide
+MASK_DILATION_PX = 4         # at the processing size
+MIN_PNP_POINTS = 12
+INIT_MIN_TRI_ANGLE_DEG = 4.0
+
+
+@dataclass
+class LiteOptions:
+    process_width: int = PROCESS_WIDTH
+    max_features: int = 4096
+    overlap: int = 8
+    search_focal: bool | None = None     # None: search when no focal length is given
+    threads: int = 2
+    seed: int = 0
+
+
+def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptions | None = None,
+             reporter=None, workdir: str | None = None, start: int = 0) -> CameraEstimate:
+    """frames: list of BGR images (source resolution) or an iterator; masks: matching list (non-zero = person)."""
+    import pycolmap
+
+    # COLMAP logs every step at INFO on stderr; keep warnings and errors only.
+    pycolmap.logging.minloglevel = int(os.environ.get("TRAM_COLMAP_LOGLEVEL", "1"))
+    options = options or LiteOptions()
+    reporter = reporter or NullReporter()
+    t0 = time.perf_counter()
+    own_dir = workdir is None
+    work = Path(workdir or tempfile.mkdtemp(prefix="tram-camera-"))
+    try:
+        images, grays, small_masks, scale, src_size = _prepare(frames, masks, options, work, reporter)
+        n = len(grays)
+        W0, H0 = src_size
+        if intrinsics is not None:
+            K0 = np.asarray(intrinsics, dtype=np.float64)
+            focal_source = "user"
+        elif focal is not None:
+            K0 = np.array([focal, focal, W0 / 2.0, H0 / 2.0])
+            focal_source = "user"
+        else:
+            K0 = np.array([max(W0, H0)] * 2 + [W0 / 2.0, H0 / 2.0])  # TRAM's default, replaced by the search
+            focal_source = "estimated:reprojection-search"
+        search = options.search_focal if options.search_focal is not None else focal_source != "user"
+        selection = select_keyframes(grays, small_masks)
+        t_select = time.perf_counter()
+        if selection.static:
+            est = _static_estimate(n, K0, focal_source if focal_source == "user" else "default", start)
+            est.image_size = (W0, H0)
+            est.stats = {"static_motion_px": selection.max_motion_px, "seconds_total": time.perf_counter() - t0}
+            reporter.progress("camera", n, n, "static camera")
+            return est
+        kf = selection.keyframes
+        reporter.progress("camera", 0, n, f"{len(kf)} keyframes")
+        K_small = K0 * scale
+        kmap = _KeyframeMap(pycolmap, work, images, small_masks, kf, K_small, options)
+        focal_trials = []
+        if search:
+            f_small, focal_trials = search_focal(kmap, kf, images, (grays[0].shape[1], grays[0].shape[0]))
+            K_small = np.array([f_small, f_small, K_small[2], K_small[3]])
+            reporter.progress("camera", 0, n, f"focal {f_small / scale:.0f} px")
+        rec = kmap.map(K_small)
+        t_map = time.perf_counter()
+        if rec is None or rec.num_reg_images() < 2:
+            raise RuntimeError("the camera could not be reconstructed: too little texture or parallax outside the "
+                               "person masks (try --focal, or check the masks)")
+        cam = next(iter(rec.cameras.values()))
+        fx_s, fy_s, cx_s, cy_s = _pinhole_params(cam)
+        K_small = np.array([fx_s, fy_s, cx_s, cy_s])
+        R_cw, t_cw, measured, kf_obs = _keyframe_poses(rec, kf, n)
+        _register_between(grays, R_cw, t_cw, measured, kf_obs, K_small, reporter, n)
+        R_wc = np.swapaxes(R_cw, 1, 2)
+        C = -np.einsum("fij,fj->fi", R_wc, t_cw)
+        K_src = K_small / np.array([scale, scale, scale, scale])
+        if focal_source == "user" and intrinsics is not None:
+            K_src = np.asarray(intrinsics, dtype=np.float64)
+        points = np.array([p.xyz for p in rec.points3D.values()]) if rec.num_points3D() else np.zeros((0, 3))
+        depths = []
+        for f, (uv, xyz) in kf_obs.items():
+            Xc = xyz @ R_cw[f].T + t_cw[f]
+            depths.append((f + start, uv / scale, Xc[:, 2]))
+        missing = [f + start for f in kf if f not in kf_obs]
+        est = CameraEstimate(R=R_wc, t=C, intrinsics=K_src, valid=measured, start=start, image_size=(W0, H0),
+                             static=False,
+                             focal_source=focal_source, keyframes=[f + start for f in kf], points=points,
+                             keyframe_depths=depths)
+        if missing:
+            est.warnings.append(f"{len(missing)} keyframes were not registered by SfM (frames {missing[:10]}"
+                                f"{'...' if len(missing) > 10 else ''}); their poses come from tracking")
+        invalid = int(np.count_nonzero(~measured))
+        if invalid:
+            est.warnings.append(f"{invalid} of {n} frames could not be registered and hold interpolated poses")
+        est.stats = {
+            "frames": n, "keyframes": len(kf), "registered_keyframes": len(kf_obs), "points": len(points),
+            "reprojection_px": float(rec.compute_mean_reprojection_error()),
+            "seconds_prepare_select": t_select - t0, "seconds_map": t_map - t_select,
+            "seconds_register": time.perf_counter() - t_map, "seconds_total": time.perf_counter() - t0,
+            "process_scale": scale, "focal_px": float(K_src[0]),
+            "focal_trials": [(f / scale, e) for f, e in focal_trials],
+        }
+        reporter.progress("camera", n, n, "done")
+        return est
+    finally:
+        if own_dir:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _prepare(frames, masks, options, work: Path, reporter):
+    """Resize to the processing width, write frames for COLMAP, keep small grayscale copies."""
+    (work / "images").mkdir(parents=True, exist_ok=True)
+    (work / "masks").mkdir(parents=True, exist_ok=True)
+    images, grays, small_masks = [], [], []
+    scale, src_size = 1.0, None
+    kernel = None
+    mask_list = list(masks) if masks is not None else None
+    total = len(frames) if hasattr(frames, "__len__") else 0
+    for i, img in enumerate(frames):
+        if img is None or img.ndim != 3:
+            raise ValueError(f"frame {i} is not a colour image")
+        if src_size is None:
+            src_size = (img.shape[1], img.shape[0])
+            scale = min(1.0, options.process_width / img.shape[1])
+        if (img.shape[1], img.shape[0]) != src_size:
+            raise ValueError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, the first frame {src_size[0]}x{src_size[1]}")
+        small = img if scale == 1.0 else cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        name = f"{i:06d}.jpg"
+        cv2.imwrite(str(work / "images" / name), small, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        images.append(name)
+        grays.append(cv2.cvtColor(small, cv2.COLOR_BGR2GRAY))
+        if mask_list is not None:
+            m = mask_list[i]
+            if m is None:
+                small_masks.append(np.zeros(small.shape[:2], np.uint8))
+            else:
+                m = (np.asarray(m) > 0).astype(np.uint8)
+                m = cv2.resize(m, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
+                if kernel is None:
+                    k = 2 * MASK_DILATION_PX + 1
+                    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+                small_masks.append(cv2.dilate(m, kernel))
+        if total and i % 20 == 0:
+            reporter.progress("camera", i, total, "reading frames")
+    if not images:
+        raise ValueError("no frames to estimate a camera from")
+    if all(float(g.std()) < 1.0 for g in grays[:: max(1, len(grays) // 10)]):
+        raise ValueError("the frames are blank (no image content): cannot estimate a camera")
+    if mask_list is not None and all(m.mean() > 0.98 for m in small_masks):
+        raise ValueError("the person masks cover the whole image in every frame: no background to track")
+    return images, grays, (small_masks if mask_list is not None else None), scale, src_size
+
+
+class _KeyframeMap:
+    """Features and matches of the keyframes, extracted once; mapped with any focal length."""
+
+    def __init__(self, pycolmap, work: Path, images, masks, keyframes, K_small, options: LiteOptions):
+        self.pycolmap, self.work, self.options = pycolmap, work, options
+        self.kf_dir = work / "keyframes"
+        mask_dir = work / "kf_masks"
+        for d in (self.kf_dir, mask_dir):
+            shutil.rmtree(d, ignore_errors=True)
+            d.mkdir(parents=True)
+        for f in keyframes:
+            name = images[f]
+            _link_or_copy(work / "images" / name, self.kf_dir / name)
+            if masks is not None:
+                # COLMAP: black (0) = no features there.
+                cv2.imwrite(str(mask_dir / f"{name}.png"), np.where(masks[f] > 0, 0, 255).astype(np.uint8))
+        self.db = work / "database.db"
+        if self.db.exists():
+            self.db.unlink()
+        pycolmap.set_random_seed(options.seed)
+        reader = pycolmap.ImageReaderOptions()
+        fx, fy, cx, cy = K_small
+        reader.camera_model = "PINHOLE"
+        reader.camera_params = f"{fx},{fy},{cx},{cy}"
+        if masks is not None:
+            reader.mask_path = str(mask_dir)
+        ext = pycolmap.FeatureExtractionOptions()
+        ext.num_threads = options.threads
+        ext.use_gpu = False
+        ext.sift.max_num_features = options.max_features
+        pycolmap.extract_features(self.db, self.kf_dir, camera_mode=pycolmap.CameraMode.SINGLE,
+                                  reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
+        mopt = pycolmap.FeatureMatchingOptions()
+        mopt.num_threads = options.threads
+        mopt.use_gpu = False
+        popt = pycolmap.SequentialPairingOptions()
+        popt.overlap = options.overlap
+        popt.loop_detection = False
+        pycolmap.match_sequential(self.db, matching_options=mopt, pairing_options=popt, device=pycolmap.Device.cpu)
+        self.runs = 0
+
+    def map(self, K_small, image_names=None):
+        """Incremental mapping with the camera set to K_small; the largest model or None."""
+        pycolmap = self.pycolmap
+        db = pycolmap.Database.open(str(self.db))
+        try:
+            camera = db.read_all_cameras()[0]
+            camera.params = [float(v) for v in K_small]
+            db.update_camera(camera)
+        finally:
+            db.close()
+        inc = pycolmap.IncrementalPipelineOptions()
+        inc.num_threads = self.options.threads
+        inc.random_seed = self.options.seed
+        inc.ba_refine_focal_length = False
+        inc.ba_refine_principal_point = False
+        inc.ba_refine_extra_params = False
+        inc.min_model_size = 3
+        # Video keyframes are close together: accept a smaller angle for the initial pair than photo
+        # collections need (COLMAP's default is 16 degrees).
+        inc.mapper.init_min_tri_angle = INIT_MIN_TRI_ANGLE_DEG
+        if image_names is not None:
+            inc.image_names = list(image_names)
+        out = self.work / f"sparse{self.runs}"
+        self.runs += 1
+        out.mkdir(parents=True, exist_ok=True)
+        recs = pycolmap.incremental_mapping(self.db, self.kf_dir, out, options=inc)
+        if not recs:
+            return None
+        return max(recs.values(), key=lambda r: r.num_reg_images())
+
+
+# Focal candidates as multiples of max(W, H): horizontal fields of view from about 30 to 100 degrees.
+FOCAL_GRID = (0.45, 0.55, 0.67, 0.8, 0.95, 1.12, 1.33, 1.58, 1.87)
+FOCAL_SEARCH_KEYFRAMES = 16
+GOLDEN_STEPS = 4
+
+
+def search_focal(kmap: _KeyframeMap, keyframes, images, size_small) -> tuple[float, list]:
+    """TRAM's idea (tram-facts.md 1.5) with COLMAP: map a subset of keyframes with each candidate focal
+    length held fixed and keep the one with the lowest reprojection error (among those that register
+    the most images), then narrow it down by golden-section search between its neighbours."""
+    w, h = size_small
+    names = [images[f] for f in keyframes[:FOCAL_SEARCH_KEYFRAMES]]
+    tried: dict[float, tuple[int, float]] = {}
+
+    def score(f):
+        if f not in tried:
+            rec = kmap.map([f, f, w / 2.0, h / 2.0], image_names=names)
+            tried[f] = (0, np.inf) if rec is None else (rec.num_reg_images(), rec.compute_mean_reprojection_error())
+        return tried[f]
+
+    grid = [g * max(w, h) for g in FOCAL_GRID]
+    for f in grid:
+        score(f)
+    most = max(reg for reg, _ in tried.values())
+
+    def error(f):
+        reg, err = score(f)
+        return err if reg == most else np.inf
+
+    errors = [error(f) for f in grid]
+    best = int(np.argmin(errors))
+    # Golden-section search in log-focal between the best candidate's neighbours.
+    lo, hi = np.log(grid[max(best - 1, 0)]), np.log(grid[min(best + 1, len(grid) - 1)])
+    ratio = (np.sqrt(5) - 1) / 2
+    x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    e1, e2 = error(float(np.exp(x1))), error(float(np.exp(x2)))
+    for _ in range(GOLDEN_STEPS):
+        if e1 <= e2:
+            hi, x2, e2 = x2, x1, e1
+            x1 = hi - ratio * (hi - lo)
+            e1 = error(float(np.exp(x1)))
+        else:
+            lo, x1, e1 = x1, x2, e2
+            x2 = lo + ratio * (hi - lo)
+            e2 = error(float(np.exp(x2)))
+    focal = min(tried, key=lambda f: (tried[f][0] != most, tried[f][1]))
+    return focal, sorted((f, e) for f, (_, e) in tried.items())
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:  # filesystems without hard links
+        shutil.copy(src, dst)
+
+
+def _pinhole_params(camera):
+    p = np.asarray(camera.params, dtype=np.float64)
+    if len(p) == 3:       # SIMPLE_PINHOLE f, cx, cy
+        return p[0], p[0], p[1], p[2]
+    return p[0], p[1], p[2], p[3]
+
+
+def _keyframe_poses(rec, keyframes, n):
+    R_cw = np.tile(np.eye(3), (n, 1, 1))
+    t_cw = np.zeros((n, 3))
+    measured = np.zeros(n, bool)
+    observations = {}
+    by_name = {im.name: im for im in rec.images.values() if im.has_pose}
+    for f in keyframes:
+        im = by_name.get(f"{f:06d}.jpg")
+        if im is None:
+            continue
+        T = im.cam_from_world()
+        R_cw[f] = np.asarray(T.rotation.matrix())
+        t_cw[f] = np.asarray(T.translation)
+        measured[f] = True
+        uv, xyz = [], []
+        for p2 in im.points2D:
+            if p2.has_point3D():
+                uv.append(np.asarray(p2.xy))
+                xyz.append(rec.points3D[p2.point3D_id].xyz)
+        if uv:
+            observations[f] = (np.array(uv, dtype=np.float64), np.array(xyz, dtype=np.float64))
+    return R_cw, t_cw, measured, observations
+
+
+def _interpolate(R_cw, t_cw, known: np.ndarray, frames) -> None:
+    """Fill frames from the nearest known poses: slerp rotation, linear camera centre."""
+    idx = np.flatnonzero(known)
+    q = matrix_to_quat(R_cw[idx])
+    C = -np.einsum("fji,fj->fi", R_cw[idx], t_cw[idx])
+    for f in frames:
+        j = np.searchsorted(idx, f)
+        if j == 0 or j == len(idx):
+            k = idx[0] if j == 0 else idx[-1]
+            R_cw[f], t_cw[f] = R_cw[k], t_cw[k]
+            continue
+        a, b = idx[j - 1], idx[j]
+        w = (f - a) / (b - a)
+        qa, qb = q[j - 1], q[j]
+        if np.dot(qa, qb) < 0:
+            qb = -qb
+        dot = np.clip(np.dot(qa, qb), -1.0, 1.0)
+        theta = np.arccos(dot)
+        if theta < 1e-8:
+            qi = qa
+        else:
+            qi = (np.sin((1 - w) * theta) * qa + np.sin(w * theta) * qb) / np.sin(theta)
+        Ri = quat_to_matrix(qi)
+        Ci = (1 - w) * C[j - 1] + w * C[j]
+        R_cw[f] = Ri
+        t_cw[f] = -Ri @ Ci
+
+
+def _register_between(grays, R_cw, t_cw, measured, observations, K, reporter, n) -> None:
+    """PnP for every frame that SfM did not pose, from map points tracked out of the nearest keyframe."""
+    keyed = np.flatnonzero(measured)
+    todo = [f for f in range(n) if not measured[f]]
+    if not todo:
+        return
+    guess_R, guess_t = R_cw.copy(), t_cw.copy()
+    _interpolate(guess_R, guess_t, measured, todo)
+    Kmat = np.array([[K[0], 0, K[2]], [0, K[1], K[3]], [0, 0, 1.0]])
+    anchors = [f for f in keyed if f in observations]
+    solved = 0
+    for seg_start, seg_end, direction in _segments(anchors, n):
+        uv, xyz = observations[seg_start]
+        pts = uv.astype(np.float32).reshape(-1, 1, 2)
+        prev = grays[seg_start]
+        f = seg_start + direction
+        while f != seg_end and 0 <= f < n:
+            if measured[f]:
+                break
+            nxt, status, _ = cv2.calcOpticalFlowPyrLK(prev, grays[f], pts, None, winSize=(21, 21), maxLevel=3)
+            ok = status.ravel() == 1
+            pts, xyz = nxt[ok], xyz[ok]
+            prev = grays[f]
+            R0, t0 = guess_R[f], guess_t[f]
+            if len(pts) >= MIN_PNP_POINTS:
+                rvec0, _ = cv2.Rodrigues(R0)
+                good, rvec, tvec, inliers = cv2.solvePnPRansac(
+                    xyz, pts.reshape(-1, 2).astype(np.float64), Kmat, None, rvec=rvec0.copy(), tvec=t0.copy(),
+                    useExtrinsicGuess=True, iterationsCount=100, reprojectionError=2.0, confidence=0.999,
+                    flags=cv2.SOLVEPNP_ITERATIVE)
+                if good and inliers is not None and len(inliers) >= MIN_PNP_POINTS:
+                    inl = inliers.ravel()
+                    rvec, tvec = cv2.solvePnPRefineLM(xyz[inl], pts.reshape(-1, 2)[inl].astype(np.float64), Kmat,
+                                                      None, rvec, tvec)
+                    R_cw[f] = cv2.Rodrigues(rvec)[0]
+                    t_cw[f] = tvec.ravel()
+                    measured[f] = True
+                    solved += 1
+                    # keep only the inliers for the next frame
+                    pts, xyz = pts[inl], xyz[inl]
+            f += direction
+        if solved % 25 == 0:
+            reporter.progress("camera", int(np.count_nonzero(measured)), n, "registering frames")
+    failed = [f for f in range(n) if not measured[f]]
+    if failed:
+        _interpolate(R_cw, t_cw, measured.copy(), failed)
+
+
+def _segments(anchors, n):
+    """(from keyframe, stop frame, direction): forward from each anchor to the next, backward before the first."""
+    if not anchors:
+        return []
+    segs = [(anchors[0], -1, -1)]
+    for a, b in zip(anchors, anchors[1:] + [n]):
+        segs.append((a, b, +1))
+    return segs
+
+
+def _static_estimate(n, K, focal_source, start) -> CameraEstimate:
+    est = CameraEstimate(R=np.tile(np.eye(3), (n, 1, 1)), t=np.zeros((n, 3)), intrinsics=np.asarray(K, float),
+                         valid=np.ones(n, bool), start=start, static=True, focal_source=focal_source,
+                         keyframes=[start])
+    est.warnings.append("static camera: the image never moved enough to map; identity poses (as TRAM does)")
+    return est

@@ -1,0 +1,84 @@
+"""Stream frames from a video file or a folder of images, one at a time (memory stays bounded)."""
+
+from __future__ import annotations
+
+import fnmatch
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .probe import VideoError, probe_video
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+
+
+@dataclass
+class FrameSource:
+    path: str
+    fps: float | None          # None for a folder without a given rate
+    width: int
+    height: int
+    frame_count: int
+    names: list[str]           # per-frame file names (for masks / depth lookups)
+    is_video: bool
+    files: list | None = None  # folder sources: the frame files, in order
+
+    def frames(self, start: int = 0, end: int | None = None, step: int = 1) -> Iterator[tuple[int, np.ndarray]]:
+        """(index, BGR uint8 image) for index in [start, end) with the given step."""
+        import cv2
+
+        end = self.frame_count if end is None else min(end, self.frame_count)
+        if not self.is_video:
+            files = self.files
+            for i in range(start, end, step):
+                img = cv2.imread(str(files[i]), cv2.IMREAD_COLOR)
+                if img is None:
+                    raise VideoError(f"{files[i]}: cannot be read as an image")
+                yield i, img
+            return
+        cap = cv2.VideoCapture(self.path)
+        try:
+            if start:
+                cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+            i = start
+            while i < end:
+                ok, img = cap.read()
+                if not ok:
+                    if i == start:
+                        raise VideoError(f"{self.path}: no frame could be decoded at index {start}")
+                    break
+                if (i - start) % step == 0:
+                    yield i, img
+                i += 1
+        finally:
+            cap.release()
+
+
+def _folder_files(folder: Path, pattern: str | None) -> list[Path]:
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if pattern:
+        files = [p for p in files if fnmatch.fnmatch(p.name, pattern)]
+    return files
+
+
+def open_frames(path: str | Path, fps: float | None = None, pattern: str | None = None) -> FrameSource:
+    """A video file or a folder of frames sorted by name (optionally filtered by a glob pattern)."""
+    import cv2
+
+    path = Path(path)
+    if path.is_dir():
+        files = _folder_files(path, pattern)
+        if not files:
+            raise VideoError(f"{path}: no image frames found" + (f" matching {pattern!r}" if pattern else ""))
+        first = cv2.imread(str(files[0]), cv2.IMREAD_COLOR)
+        if first is None:
+            raise VideoError(f"{files[0]}: cannot be read as an image")
+        return FrameSource(str(path), fps, first.shape[1], first.shape[0], len(files), [p.name for p in files],
+                           False, files)
+    info = probe_video(path)
+    if info.frame_count <= 0:
+        raise VideoError(f"{path}: the video has no frames")
+    return FrameSource(str(path), fps or info.fps, info.width, info.height, info.frame_count,
+                       [f"{i:06d}" for i in range(info.frame_count)], True)
