@@ -34,9 +34,16 @@ if ! "$VPY" -c 'import torch, sys; sys.exit(torch.__version__.split("+")[0] != "
   "$VPY" -m pip install --quiet "torch==2.13.0"
 fi
 "$VPY" -m pip install --quiet -r "$ROOT/scripts/requirements.txt"
+# BlazePose weights ship inside the mediapipe wheel. Installed without its dependencies, so that
+# opencv-contrib-python, jax and sounddevice stay out; pose needs only the few listed here.
+if ! "$VPY" -c 'import importlib.metadata as m, sys; sys.exit(m.version("mediapipe") != "0.10.21")' 2>/dev/null; then
+  "$VPY" -m pip install --quiet --no-deps "mediapipe==0.10.21"
+fi
+"$VPY" -m pip install --quiet -r "$ROOT/scripts/requirements-mediapipe.txt"
 "$VPY" -m pip install --quiet --no-deps -e "$ROOT"
 "$VPY" - <<'PYEOF'
-import numpy, scipy, cv2, torch, bpy
+import numpy, scipy, cv2, torch, bpy, pycolmap, mediapipe
 print(f"setup: ok  numpy {numpy.__version__}  scipy {scipy.__version__}  opencv {cv2.__version__}  "
-      f"torch {torch.__version__}  bpy {bpy.app.version_string}")
+      f"torch {torch.__version__}  bpy {bpy.app.version_string}  pycolmap {pycolmap.__version__}  "
+      f"mediapipe {mediapipe.__version__}")
 PYEOF

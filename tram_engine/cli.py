@@ -123,6 +123,42 @@ def _reporter(args):
     return TqdmReporter() if mode == "bar" and sys.stderr.isatty() else NullReporter()
 
 
+def _cmd_reconstruct(args) -> int:
+    from pathlib import Path
+
+    from .contract import format_summary, summarize
+    from .pipeline import NoPersonError, ReconstructOptions, build_blend, reconstruct
+
+    output = Path(args.output)
+    if output.suffix not in (".npz", ".blend"):
+        raise ValueError(f"{output}: the output must end in .npz (result file) or .blend (Blender scene)")
+    reporter = _reporter(args)
+    options = ReconstructOptions(backend=args.backend, start=args.start, end=args.end or None, focal=args.focal,
+                                 height=args.height, device=args.device, models=args.models, cache_dir=args.cache)
+    try:
+        result = reconstruct(args.video, output, options, reporter=reporter)
+    except NoPersonError as exc:
+        if args.progress == "json":
+            reporter.error(str(exc))
+        print(f"tram reconstruct: error: {exc}", file=sys.stderr)
+        return 3
+    except (ValueError, OSError, RuntimeError) as exc:
+        if args.progress == "json":
+            reporter.error(str(exc))
+        raise
+    result_path = output.with_suffix(".npz")
+    if output.suffix == ".blend":
+        build_blend(result_path, output)
+    if args.progress == "json":
+        for warning in result.warnings:
+            reporter.warning(warning)
+        reporter.done(str(result_path))
+    else:
+        print(format_summary(summarize(result)))
+        print(f"wrote {output}" + (f" and {result_path}" if output.suffix == ".blend" else ""))
+    return 0
+
+
 def _cmd_models(args) -> int:
     from .models import model_status
 
@@ -230,6 +266,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--end", type=int, default=0, help="exclusive; 0 = to the end")
     p.add_argument("--progress", choices=("bar", "json", "none"), default="bar")
     p.set_defaults(func=_cmd_camera)
+
+    p = sub.add_parser("reconstruct", help="video -> metric camera and body animation (.npz result or .blend)")
+    p.add_argument("video")
+    p.add_argument("-o", "--output", required=True, help="shot.npz (result file) or shot.blend (also writes shot.npz)")
+    p.add_argument("--backend", default="lite", choices=("lite",))
+    p.add_argument("--start", type=int, default=0, help="first video frame (0-based)")
+    p.add_argument("--end", type=int, default=0, help="end frame, exclusive; 0 = to the end")
+    p.add_argument("--focal", type=float, help="focal length in pixels, when known")
+    p.add_argument("--height", type=float, help="the person's height in metres, when known")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"))
+    p.add_argument("--models", help="models folder")
+    p.add_argument("--cache", help="stage cache folder (default: <output>.tram-cache next to the result)")
+    p.add_argument("--progress", choices=("bar", "json", "none"), default="bar")
+    p.set_defaults(func=_cmd_reconstruct)
 
     p = sub.add_parser("models", help="list the model files each backend needs and whether they are present")
     p.add_argument("--models", help="models folder (default: $TRAM_MODELS_DIR or ~/.cache/tram/models)")

@@ -15,7 +15,7 @@ from .base import CameraEstimate
 MAX_TILT_DEG = 35.0
 
 
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Smallest rotation taking unit vector a onto unit vector b."""
     a = a / np.linalg.norm(a)
     b = b / np.linalg.norm(b)
@@ -83,7 +83,7 @@ def align_to_gravity(est: CameraEstimate) -> None:
         up, d = -down / np.linalg.norm(down), None
         est.warnings.append("no floor plane found in the scene points: up is the cameras' average up, "
                             "and the floor is placed through the lowest scene points")
-    R_up = _rotation_between(up, np.array([0.0, 0.0, 1.0]))
+    R_up = rotation_between(up, np.array([0.0, 0.0, 1.0]))
     # Yaw: first camera's viewing direction, on the floor, along +Y.
     fwd = R_up @ est.R[0][:, 2]
     heading = np.arctan2(fwd[0], fwd[1])

@@ -140,7 +140,7 @@ def _prepare(frames, masks, options, work: Path, reporter):
     images, grays, small_masks = [], [], []
     scale, src_size = 1.0, None
     kernel = None
-    mask_list = list(masks) if masks is not None else None
+    mask_iter = iter(masks) if masks is not None else None
     total = len(frames) if hasattr(frames, "__len__") else 0
     for i, img in enumerate(frames):
         if img is None or img.ndim != 3:
@@ -155,8 +155,8 @@ def _prepare(frames, masks, options, work: Path, reporter):
         cv2.imwrite(str(work / "images" / name), small, [cv2.IMWRITE_JPEG_QUALITY, 95])
         images.append(name)
         grays.append(cv2.cvtColor(small, cv2.COLOR_BGR2GRAY))
-        if mask_list is not None:
-            m = mask_list[i]
+        if mask_iter is not None:
+            m = next(mask_iter, None)
             if m is None:
                 small_masks.append(np.zeros(small.shape[:2], np.uint8))
             else:
@@ -172,9 +172,9 @@ def _prepare(frames, masks, options, work: Path, reporter):
         raise ValueError("no frames to estimate a camera from")
     if all(float(g.std()) < 1.0 for g in grays[:: max(1, len(grays) // 10)]):
         raise ValueError("the frames are blank (no image content): cannot estimate a camera")
-    if mask_list is not None and all(m.mean() > 0.98 for m in small_masks):
+    if mask_iter is not None and all(m.mean() > 0.98 for m in small_masks):
         raise ValueError("the person masks cover the whole image in every frame: no background to track")
-    return images, grays, (small_masks if mask_list is not None else None), scale, src_size
+    return images, grays, (small_masks if mask_iter is not None else None), scale, src_size
 
 
 class _KeyframeMap:

@@ -1,0 +1,259 @@
+"""`tram reconstruct`: video -> people -> camera -> scale -> body -> world -> result file.
+
+Each stage's output is cached in a folder next to the result (`<result>.tram-cache/`), keyed by
+everything it depends on, so a re-run after a crash or a changed setting redoes only what
+changed. Frames stream from the video (two passes: people, then camera); nothing holds the whole
+video at full resolution.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .body.lite import BodyTrack, fit_body
+from .camera.base import CameraEstimate
+from .contract import CameraTrack, Result, Source, save_result
+from .people import PeopleTrack, detect_people
+from .progress import NullReporter
+from .video import open_frames
+from .world import compose_person, floor_height_from_feet, shift_result_vertically
+from .world.contacts import floor_from_feet, smooth_root_and_plant
+from .world.people_scale import scale_from_people
+
+
+class NoPersonError(ValueError):
+    pass
+
+
+@dataclass
+class ReconstructOptions:
+    backend: str = "lite"
+    start: int = 0
+    end: int | None = None
+    focal: float | None = None
+    height: float | None = None
+    device: str = "auto"
+    models: str | None = None
+    cache_dir: str | None = None
+    min_detected_fraction: float = 0.2
+
+
+def _key(*parts) -> str:
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class _Stage:
+    """A cached stage folder: <cache>/<name>-<key>/ with a DONE marker written last."""
+
+    def __init__(self, cache: Path, name: str, key: str):
+        self.dir = cache / f"{name}-{key}"
+        self.name = name
+
+    @property
+    def done(self) -> bool:
+        return (self.dir / "DONE").is_file()
+
+    def begin(self) -> Path:
+        if self.dir.exists():
+            shutil.rmtree(self.dir)
+        self.dir.mkdir(parents=True)
+        return self.dir
+
+    def finish(self) -> None:
+        (self.dir / "DONE").write_text("ok\n")
+
+
+def _video_fingerprint(path: Path) -> dict:
+    st = path.stat()
+    return {"path": str(path.resolve()), "size": st.st_size, "mtime": int(st.st_mtime)}
+
+
+def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptions | None = None,
+                reporter=None) -> Result:
+    options = options or ReconstructOptions()
+    reporter = reporter or NullReporter()
+    if options.backend != "lite":
+        raise ValueError(f"backend {options.backend!r} is not available yet (available: lite)")
+    video = Path(video)
+    source = open_frames(video)
+    start = options.start
+    end = min(options.end or source.frame_count, source.frame_count)
+    if not 0 <= start < end:
+        raise ValueError(f"{video}: frame range {start}..{end} is empty (the video has {source.frame_count} frames)")
+    output = Path(output)
+    result_path = output if output.suffix == ".npz" else output.with_suffix(".npz")
+    cache = Path(options.cache_dir) if options.cache_dir else result_path.parent / f"{result_path.stem}.tram-cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    fingerprint = _video_fingerprint(video)
+    W, H = source.width, source.height
+    total = end - start
+
+    people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, "blazepose-full"))
+    if people_stage.done:
+        people = PeopleTrack.load(people_stage.dir / "people.npz")
+    else:
+        folder = people_stage.begin()
+        people = detect_people((img for _, img in source.frames(start, end)), folder / "masks", (W, H),
+                               start=start, reporter=reporter, total=total)
+        people.save(folder / "people.npz")
+        people_stage.finish()
+    detected = float(people.detected.mean())
+    if not people.detected.any():
+        raise NoPersonError(f"{video}: no person found in frames {start}..{end - 1}")
+    if detected < options.min_detected_fraction:
+        raise NoPersonError(f"{video}: a person was found in only {100 * detected:.0f}% of the frames "
+                            "(too small, hidden or out of view)")
+
+    camera_stage = _Stage(cache, "camera", _key(people_stage.dir.name, options.focal, "lite"))
+    if camera_stage.done:
+        camera = _load_camera(camera_stage.dir / "camera.npz")
+    else:
+        from .camera import estimate_camera
+
+        folder = camera_stage.begin()
+        masks = (people.mask(i) for i in range(start, end))
+        camera = estimate_camera((img for _, img in source.frames(start, end)), masks, focal=options.focal,
+                                 reporter=reporter, start=start, workdir=str(folder / "work"))
+        shutil.rmtree(folder / "work", ignore_errors=True)
+        _save_camera(camera, folder / "camera.npz")
+        camera_stage.finish()
+
+    body_stage = _Stage(cache, "body", _key(people_stage.dir.name, camera_stage.dir.name, options.height))
+    if body_stage.done:
+        body = _load_body(body_stage.dir / "body.npz")
+    else:
+        folder = body_stage.begin()
+        reporter.progress("body", 0, 1, "fitting the skeleton")
+        body = fit_body(people, camera.intrinsics, height_m=options.height)
+        _save_body(body, folder / "body.npz")
+        body_stage.finish()
+        reporter.progress("body", 1, 1, "done")
+
+    reporter.progress("world", 0, 1, "composing")
+    result = compose_world(camera, body, source, video, (start, end), options)
+    save_result(result, result_path)
+    reporter.progress("world", 1, 1, "done")
+    return result
+
+
+def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, frame_range, options) -> Result:
+    start, end = frame_range
+    rows = body.frames - start
+    R, C = camera.R.copy(), camera.t.copy()
+    warnings = list(camera.warnings)
+    scale_info = {"source": "none"}
+    if not camera.static:
+        joints_cam = body.joints_cam()
+        estimate, diag = scale_from_people(R[rows], C[rows], joints_cam, camera.gravity_aligned)
+        scale_info.update(diag)
+        if estimate is None:
+            warnings.append("the metric scale could not be found from the person: the camera path is up to scale")
+        else:
+            C = C * estimate.scale
+            scale_info.update({"source": estimate.source, "scale": estimate.scale})
+            slide, floor = diag.get("sliding_scale"), diag.get("floor_scale")
+            if slide and floor and abs(np.log(slide / floor)) > np.log(1.3):
+                warnings.append(f"scale from the floor ({floor:.3g}) and from planted feet ({slide:.3g}) disagree "
+                                "by more than 30%")
+    person = compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam, body.rest_joints,
+                            R[rows], C[rows], confidence=body.confidence, body_model="skeleton", name="person_0")
+    if camera.static or not camera.gravity_aligned:
+        # No floor from the scene: the floor is where the person's feet go.
+        plane = floor_from_feet(person.joints_world)
+        if plane is not None:
+            tilt = _rotation_to_up(plane[0])
+            R = np.einsum("ij,fjk->fik", tilt, R)
+            C = C @ tilt.T
+            person = compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam,
+                                    body.rest_joints, R[rows], C[rows], confidence=body.confidence,
+                                    body_model="skeleton", name="person_0")
+            warnings.append("gravity and floor taken from the person's feet (no floor in the scene)")
+        elif camera.static:
+            warnings.append("the person did not move enough to find the floor's tilt: the camera is assumed level")
+    fps = float(source.fps or 30.0)
+    result = Result(
+        source=Source(video=str(video.resolve()), fps=fps, width=source.width, height=source.height,
+                      frame_count=source.frame_count, frame_range=(start, end)),
+        camera=CameraTrack(intrinsics=camera.intrinsics, R=R, t=C, valid=camera.valid, static=camera.static,
+                           scale=float(scale_info.get("scale", 1.0)), scale_source=scale_info["source"],
+                           focal_source=camera.focal_source),
+        people=[person], take=video.stem, engine_version=__version__,
+        backends={"video": "opencv", "people": "lite:blazepose-full", "camera": "lite:colmap",
+                  "scale": "lite:people", "body": "lite:skeleton-fit", "world": "lite"},
+        settings={k: v for k, v in asdict(options).items() if v is not None},
+        warnings=warnings,
+        extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info)},
+    )
+    floor = floor_height_from_feet(result.people)
+    if floor is not None:  # the floor the person stands on is the one the animator sees
+        shift_result_vertically(result, -floor)
+        result.extra["floor_shift_m"] = -floor
+    smooth_root_and_plant(result.people[0], fps)
+    return result
+
+
+def _rotation_to_up(normal: np.ndarray) -> np.ndarray:
+    """Smallest rotation taking `normal` onto +Z."""
+    from .camera.gravity import rotation_between
+
+    return rotation_between(normal, np.array([0.0, 0.0, 1.0]))
+
+
+def _jsonable(value):
+    return json.loads(json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
+
+
+def _save_camera(est: CameraEstimate, path: Path) -> None:
+    meta = {"start": est.start, "image_size": list(est.image_size), "static": est.static,
+            "focal_source": est.focal_source, "keyframes": est.keyframes, "scale": est.scale,
+            "scale_source": est.scale_source, "gravity_aligned": est.gravity_aligned, "warnings": est.warnings,
+            "stats": _jsonable(est.stats)}
+    np.savez(path, R=est.R, t=est.t, intrinsics=est.intrinsics, valid=est.valid,
+             points=est.points if est.points is not None else np.zeros((0, 3)),
+             meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+
+
+def _load_camera(path: Path) -> CameraEstimate:
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(z["meta"].tobytes())
+        return CameraEstimate(R=z["R"], t=z["t"], intrinsics=z["intrinsics"], valid=z["valid"], start=meta["start"],
+                              image_size=tuple(meta["image_size"]), static=meta["static"],
+                              focal_source=meta["focal_source"], keyframes=meta["keyframes"], points=z["points"],
+                              scale=meta["scale"], scale_source=meta["scale_source"],
+                              gravity_aligned=meta["gravity_aligned"], warnings=meta["warnings"], stats=meta["stats"])
+
+
+def _save_body(body: BodyTrack, path: Path) -> None:
+    np.savez(path, track_id=body.track_id, frames=body.frames, rotmats_cam=body.rotmats_cam,
+             transl_cam=body.transl_cam, rest_joints=body.rest_joints, confidence=body.confidence)
+
+
+def _load_body(path: Path) -> BodyTrack:
+    with np.load(path, allow_pickle=False) as z:
+        return BodyTrack(int(z["track_id"]), z["frames"], z["rotmats_cam"], z["transl_cam"], z["rest_joints"],
+                         z["confidence"])
+
+
+def build_blend(result_path: Path, blend_path: Path, python: str | None = None) -> None:
+    """Build the .blend through the extension's batch code, in a child process with bpy."""
+    cmd = [python or sys.executable, "-m", "tram_blender.batch", str(result_path), "--out", str(blend_path)]
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tempfile.gettempdir())
+    if done.returncode != 0:
+        tail = (done.stdout + done.stderr).strip().splitlines()
+        raise RuntimeError(f"building {blend_path} failed: {tail[-1] if tail else done.returncode} "
+                           "(the .blend output needs the bpy module: scripts/setup.sh installs it)")

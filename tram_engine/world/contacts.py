@@ -1,0 +1,131 @@
+"""Foot contacts and keeping feet on the floor, in the world frame."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from ..contract.schema import PersonTrack
+from ..skeleton import forward_kinematics
+
+CONTACT_HEIGHT_M = 0.05
+CONTACT_SPEED_MPS = 0.6
+SNAP_LIMIT_M = 0.10          # a slow lowest foot this close to the floor is standing on it
+ROOT_SIGMA_FRAMES = 3.0      # TRAM's world-root smoothing
+SIDES = ((7, 10), (8, 11))   # (ankle, toe) for left and right
+ABOVE_SOLE = {7: 0.07, 8: 0.07, 10: 0.02, 11: 0.02}
+
+
+def _runs(frames):
+    breaks = np.flatnonzero(np.diff(frames) != 1) + 1
+    edges = np.concatenate([[0], breaks, [len(frames)]])
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def sole_heights(joints_world: np.ndarray) -> np.ndarray:
+    """(M,2): the lower sole height of each foot (ankle or toe joint less its height above the sole)."""
+    out = np.empty((len(joints_world), 2))
+    for s, (ankle, toe) in enumerate(SIDES):
+        out[:, s] = np.minimum(joints_world[:, ankle, 2] - ABOVE_SOLE[ankle], joints_world[:, toe, 2] - ABOVE_SOLE[toe])
+    return out
+
+
+def foot_contacts(joints_world: np.ndarray, frames: np.ndarray, fps: float) -> np.ndarray:
+    """(M,2) bool: the foot is low and slow."""
+    heights = sole_heights(joints_world)
+    return (heights < CONTACT_HEIGHT_M) & (foot_speeds(joints_world, frames, fps) < CONTACT_SPEED_MPS)
+
+
+def foot_speeds(joints_world: np.ndarray, frames: np.ndarray, fps: float) -> np.ndarray:
+    """(M,2) horizontal speed of each foot (the faster of its ankle and toe joints), m/s."""
+    speed = np.zeros((len(frames), 2))
+    for s, (ankle, toe) in enumerate(SIDES):
+        for joint in (ankle, toe):
+            p = joints_world[:, joint, :2]
+            v = np.zeros(len(p))
+            for run in _runs(frames):
+                seg = p[run]
+                if len(seg) > 1:
+                    d = np.linalg.norm(np.diff(seg, axis=0), axis=1) * fps
+                    v[run] = np.concatenate([[d[0]], 0.5 * (d[1:] + d[:-1]), [d[-1]]]) if len(d) > 1 else d[0]
+            speed[:, s] = np.maximum(speed[:, s], v)
+    return speed
+
+
+def smooth_root_and_plant(person: PersonTrack, fps: float) -> None:
+    """In place: TRAM's Gaussian smoothing of the world root, then vertical corrections that put the
+    lower foot on the floor wherever a foot is in contact (smoothed, so there are no pops)."""
+    frames = person.frames
+    root = person.joints_world[:, 0].copy()
+    smoothed = root.copy()
+    for run in _runs(frames):
+        if run.stop - run.start > 2:
+            smoothed[run] = gaussian_filter1d(root[run], ROOT_SIGMA_FRAMES, axis=0, mode="nearest")
+    shift = smoothed - root
+    person.joints_world = person.joints_world + shift[:, None]
+    person.transl_world = person.transl_world + shift
+    heights = sole_heights(person.joints_world)
+    low = heights.min(axis=1)
+    lowest = np.argmin(heights, axis=1)
+    slow = foot_speeds(person.joints_world, frames, fps)[np.arange(len(low)), lowest] < CONTACT_SPEED_MPS
+    dz = np.where(slow & (np.abs(low) < SNAP_LIMIT_M), -low, np.nan)
+    # Fill the frames between contacts by interpolation so corrections fade in and out.
+    idx = np.arange(len(dz))
+    good = np.isfinite(dz)
+    if good.any():
+        dz = np.interp(idx, idx[good], dz[good])
+        for run in _runs(frames):
+            if run.stop - run.start > 2:
+                dz[run] = gaussian_filter1d(dz[run], 2.0, mode="nearest")
+        person.joints_world[:, :, 2] += dz[:, None]
+        person.transl_world[:, 2] += dz
+    person.contacts = foot_contacts(person.joints_world, frames, fps)
+
+
+def check_consistency(person: PersonTrack) -> float:
+    """Largest distance between the stored world joints and FK of the stored parameters."""
+    joints, _ = forward_kinematics(person.rest_joints, person.rotations, person.transl_world)
+    return float(np.abs(joints - person.joints_world).max())
+
+
+def floor_from_feet(joints_world: np.ndarray, min_spread_m: float = 0.25, threshold_m: float = 0.04,
+                    iterations: int = 300, rng=None):
+    """Fit the floor plane to the lowest sole of every frame (the person walks on it).
+
+    Returns (unit normal pointing up, offset d with n.x + d = 0) or None when the feet do not
+    cover enough of the floor to fix its tilt.
+    """
+    rng = rng or np.random.default_rng(0)
+    heights = sole_heights(joints_world)
+    side = np.argmin(heights, axis=1)
+    joint = np.where(side == 0, np.where(joints_world[:, 7, 2] - 0.07 < joints_world[:, 10, 2] - 0.02, 7, 10),
+                     np.where(joints_world[:, 8, 2] - 0.07 < joints_world[:, 11, 2] - 0.02, 8, 11))
+    offset = np.where(np.isin(joint, (7, 8)), 0.07, 0.02)
+    pts = joints_world[np.arange(len(joint)), joint] - offset[:, None] * np.array([0, 0, 1.0])
+    if len(pts) < 20:
+        return None
+    spread = np.linalg.svd(pts[:, :2] - pts[:, :2].mean(0), compute_uv=False) / np.sqrt(len(pts))
+    if spread[1] * 2 < min_spread_m:
+        return None
+    best, best_count = None, 0
+    for _ in range(iterations):
+        sample = pts[rng.choice(len(pts), 3, replace=False)]
+        n = np.cross(sample[1] - sample[0], sample[2] - sample[0])
+        if np.linalg.norm(n) < 1e-9:
+            continue
+        n /= np.linalg.norm(n)
+        n = n if n[2] > 0 else -n
+        if n[2] < np.cos(np.radians(45)):
+            continue
+        d = -n @ sample[0]
+        count = int(np.count_nonzero(np.abs(pts @ n + d) < threshold_m))
+        if count > best_count:
+            best, best_count = (n, d), count
+    if best is None or best_count < 0.3 * len(pts):
+        return None
+    n, d = best
+    inl = pts[np.abs(pts @ n + d) < threshold_m]
+    c = inl.mean(0)
+    _, _, vt = np.linalg.svd(inl - c)
+    n = vt[-1] if vt[-1][2] > 0 else -vt[-1]
+    return n, -float(n @ c)

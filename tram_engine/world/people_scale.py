@@ -1,0 +1,70 @@
+"""Metric scale from people, for when no depth network is installed (the scale stage's second source).
+
+The body is metric (BlazePose world landmarks, or the user's height), the SfM camera is not. Two
+constraints tie them together: feet touch one floor plane, and a planted foot does not slide.
+  floor:   for each frame, the lowest sole (foot joint height less its height above the sole) lies
+           on the floor: (R f)_z + s C_z = 0, so s = -(R f)_z / C_z (needs the SfM floor, C_z > 0);
+  sliding: a foot joint in contact over consecutive frames stays put: s dC = -d(R f) (horizontal).
+The median of the per-frame floor estimates is used when the SfM floor was found; the sliding
+estimate otherwise, and as a cross-check.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..scale import ScaleEstimate
+
+FOOT_JOINTS = (7, 8, 10, 11)
+ABOVE_SOLE_M = np.array([0.07, 0.07, 0.02, 0.02])   # ankle and toe joints above the sole
+
+
+def _lowest_sole(foot_world_rot: np.ndarray):
+    """foot_world_rot (M,4,3): R @ f per foot joint -> (index of the lowest sole per frame, its height)."""
+    soles = foot_world_rot[:, :, 2] - ABOVE_SOLE_M
+    idx = np.argmin(soles, axis=1)
+    return idx, soles[np.arange(len(soles)), idx]
+
+
+def scale_from_people(cam_R: np.ndarray, cam_C: np.ndarray, joints_cam: np.ndarray, floor_known: bool):
+    """cam_R, cam_C (M,...) camera pose of each body frame; joints_cam (M,24,3) metric.
+    Returns (ScaleEstimate, diagnostics dict)."""
+    foot = np.einsum("mij,mkj->mki", cam_R, joints_cam[:, FOOT_JOINTS])
+    idx, sole = _lowest_sole(foot)
+    diag = {}
+    floor_scale = None
+    if floor_known:
+        ok = cam_C[:, 2] > 1e-6
+        per_frame = -sole[ok] / cam_C[ok, 2]
+        per_frame = per_frame[per_frame > 0]
+        if len(per_frame) >= 5:
+            floor_scale = float(np.median(per_frame))
+            diag["floor_scale"] = floor_scale
+            diag["floor_scale_iqr"] = [float(np.percentile(per_frame, 25)), float(np.percentile(per_frame, 75))]
+    slide_scale = _sliding_scale(foot, idx, cam_C)
+    if slide_scale is not None:
+        diag["sliding_scale"] = slide_scale
+    scale = floor_scale if floor_scale is not None else slide_scale
+    if scale is None:
+        return None, diag
+    source = "people:floor" if floor_scale is not None else "people:foot-sliding"
+    return ScaleEstimate(scale, source, []), diag
+
+
+def _sliding_scale(foot: np.ndarray, idx: np.ndarray, cam_C: np.ndarray) -> float | None:
+    same = idx[1:] == idx[:-1]
+    k = idx[:-1][same]
+    i = np.flatnonzero(same)
+    if len(i) < 5:
+        return None
+    df = foot[i + 1, k, :2] - foot[i, k, :2]
+    dC = cam_C[i + 1, :2] - cam_C[i, :2]
+    # Only pairs where the planted foot barely moves relative to the camera motion carry the constraint;
+    # a robust fit: per-pair scales weighted by camera motion, median.
+    motion = np.sum(dC * dC, axis=1)
+    keep = motion > np.percentile(motion, 25)
+    if keep.sum() < 5 or motion[keep].mean() < 1e-12:
+        return None
+    per_pair = -np.sum(dC[keep] * df[keep], axis=1) / motion[keep]
+    per_pair = per_pair[per_pair > 0]
+    return float(np.median(per_pair)) if len(per_pair) >= 5 else None
