@@ -185,3 +185,23 @@ def test_reconstruct_request_uses_the_strip_range(clean_scene, tmp_path):
     assert cmd[cmd.index("--start") + 1] == "5" and cmd[cmd.index("--end") + 1] == "23"
     assert cmd[cmd.index("--height") + 1] == "1.800"
     assert request.output.endswith("walk_5-23.npz")
+
+
+def test_reconstruct_human_with_the_real_engine(clean_scene, tmp_path, monkeypatch):
+    """The sidebar button's path end to end: strip -> engine child process (lite pipeline) -> take."""
+    from conftest import shared_data
+
+    video = shared_data("videos_people", "gvhmr_tennis.mp4")
+    monkeypatch.setenv("TRAM_ENGINE_PYTHON", sys.executable)
+    monkeypatch.setenv("TRAM_CACHE_DIR", str(tmp_path / "cache"))
+    editor = clean_scene.sequence_editor_create()
+    strip = editor.strips.new_movie(name="tennis", filepath=str(video), channel=1, frame_start=1)
+    strip.frame_offset_start = 100   # the user trimmed the strip: frames 100..179 only
+    strip.frame_offset_end = strip.frame_duration - 180
+    editor.active_strip = strip
+    assert bpy.ops.tram.reconstruct() == {"FINISHED"}
+    arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    assert (clean_scene.frame_start, clean_scene.frame_end) == (101, 180)   # follows the strip
+    assert clean_scene.render.fps == 30 and clean_scene.render.fps_base == pytest.approx(30 / 29.83, abs=1e-3)
+    clean_scene.frame_set(140)
+    assert arm.pose.bones["pelvis"].head.length > 0

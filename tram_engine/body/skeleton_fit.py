@@ -59,13 +59,22 @@ def personal_rest_skeleton(targets: np.ndarray, valid: np.ndarray | None = None,
         direction, _ = _normalize(template[j] - template[p])
         rest[j] = rest[p] + direction * length
     if height_m:
-        rest = rest * (height_m / stature(rest))
+        rest = scale_to_height(rest, height_m)
     return rest
+
+
+def _joint_span(rest: np.ndarray) -> float:
+    return float(rest[15, 1] - min(rest[7, 1], rest[8, 1]))
 
 
 def stature(rest: np.ndarray) -> float:
     """Standing height of a rest skeleton: head joint to the lower ankle plus head top and sole."""
-    return float(rest[15, 1] - min(rest[7, 1], rest[8, 1]) + HEAD_TOP_ABOVE_HEAD_JOINT + SOLE_BELOW_ANKLE)
+    return _joint_span(rest) + HEAD_TOP_ABOVE_HEAD_JOINT + SOLE_BELOW_ANKLE
+
+
+def scale_to_height(rest: np.ndarray, height_m: float) -> np.ndarray:
+    span = _joint_span(rest)
+    return rest * ((height_m - HEAD_TOP_ABOVE_HEAD_JOINT - SOLE_BELOW_ANKLE) / span)
 
 
 def fit_rotations(targets: np.ndarray, rest: np.ndarray, cues: dict | None = None) -> np.ndarray:
@@ -157,7 +166,7 @@ def fit_skeleton(targets: np.ndarray, cues: dict | None = None, height_m: float 
         for _ in range(refinements):
             rest = refine_rest_offsets(targets, rest, fit_rotations(targets, rest, cues))
         if height_m:
-            rest = rest * (height_m / stature(rest))
+            rest = scale_to_height(rest, height_m)
     R = fit_rotations(targets, rest, cues)
     posed, _ = forward_kinematics(rest, R)
     offset = targets[:, 0] - posed[:, 0]

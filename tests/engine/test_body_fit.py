@@ -1,0 +1,119 @@
+"""Skeleton fitting, root translation, people-based scale, floor and contacts."""
+
+import numpy as np
+import pytest
+
+from conftest import shared_data
+from helpers.synthetic import random_rotations
+from tram_engine.body.lite import root_translation, smooth_rotations
+from tram_engine.body.skeleton_fit import fit_skeleton, stature
+from tram_engine.geometry import rx
+from tram_engine.skeleton import forward_kinematics, template_rest_joints
+from tram_engine.world.contacts import floor_from_feet, foot_contacts, sole_heights
+from tram_engine.world.people_scale import scale_from_people
+
+
+def test_fit_recovers_posed_joints_exactly(rng):
+    rest = template_rest_joints(1.8) * np.array([1.05, 1.0, 0.9])   # not the template's proportions
+    R = random_rotations(rng, (20, 24), max_angle=0.8)
+    targets, _ = forward_kinematics(rest, R, rng.normal(size=(20, 3)))
+    fitted_rest, fitted_R, offset = fit_skeleton(targets)
+    posed, _ = forward_kinematics(fitted_rest, fitted_R, offset)
+    np.testing.assert_allclose(posed, targets, atol=1e-6)
+
+
+def test_humanml3d_joints_fit_within_20mm():
+    joints = np.load(shared_data("human_motion", "humanml3d_sample", "new_joints__012314.npy")).astype(float)
+    targets = np.zeros((len(joints), 24, 3))
+    targets[:, :22] = joints
+    targets[:, 22] = joints[:, 20] + 0.35 * (joints[:, 20] - joints[:, 18])   # no hand joints in HumanML3D
+    targets[:, 23] = joints[:, 21] + 0.35 * (joints[:, 21] - joints[:, 19])
+    rest, R, offset = fit_skeleton(targets)
+    posed, _ = forward_kinematics(rest, R, offset)
+    error = np.linalg.norm(posed[:, :22] - joints, axis=-1)
+    assert error.mean() <= 0.020
+    assert 1.4 < stature(rest) < 2.1
+
+
+def test_height_option_scales_the_skeleton(rng):
+    targets, _ = forward_kinematics(template_rest_joints(), random_rotations(rng, (5, 24), 0.3))
+    rest, _, _ = fit_skeleton(targets, height_m=1.62)
+    assert stature(rest) == pytest.approx(1.62)
+
+
+def test_twist_cue_sets_the_forearm_roll(rng):
+    rest = template_rest_joints()
+    R = np.broadcast_to(np.eye(3), (1, 24, 3, 3)).copy()
+    R[0, 18] = rx(0.9)   # left forearm rolled about its own axis (+X): invisible in joint positions
+    targets, G = forward_kinematics(rest, R)
+    palm = (G[:, 18] @ np.array([0, 0, 1.0]))   # the rolled palm direction
+    _, fitted, _ = fit_skeleton(targets, cues={"left_palm": palm}, rest=rest)
+    _, G_fit = forward_kinematics(rest, fitted)
+    np.testing.assert_allclose(G_fit[:, 18], G[:, 18], atol=1e-6)
+    _, no_cue, _ = fit_skeleton(targets, rest=rest)
+    _, G_nc = forward_kinematics(rest, no_cue)
+    assert not np.allclose(G_nc[:, 18], G[:, 18], atol=1e-3)
+
+
+def test_root_translation_from_projection(rng):
+    posed = rng.normal(scale=0.4, size=(3, 14, 3))
+    t = np.array([[0.3, -0.2, 4.0], [0.0, 0.1, 2.5], [-1.0, 0.4, 7.0]])
+    K = (800.0, 810.0, 320.0, 240.0)
+    X = posed + t[:, None]
+    uv = np.stack([K[0] * X[..., 0] / X[..., 2] + K[2], K[1] * X[..., 1] / X[..., 2] + K[3]], -1)
+    np.testing.assert_allclose(root_translation(posed, uv, np.ones((3, 14)), K), t, atol=1e-9)
+
+
+def test_rotation_smoothing_keeps_constant_and_damps_noise(rng):
+    frames = np.arange(30)
+    base = random_rotations(rng, (1, 24), 1.0).repeat(30, 0)
+    np.testing.assert_allclose(smooth_rotations(base, frames, 1.0), base, atol=1e-9)
+    noisy = base @ random_rotations(rng, (30, 24), 0.1)
+    smoothed = smooth_rotations(noisy, frames, 1.5)
+    err = lambda A: np.linalg.norm(A - base, axis=(-1, -2)).mean()  # noqa: E731
+    assert err(smoothed) < err(noisy)
+
+
+def _walker(n=60, scale=1.0, height=1.5):
+    """World joints of a person walking along +Y with the left foot planted on frames 0..29."""
+    rest = template_rest_joints()
+    R = np.broadcast_to(np.eye(3), (n, 24, 3, 3)).copy()
+    R[:, 0] = rx(np.pi / 2)   # stand up in the Z-up world
+    transl = np.zeros((n, 3))
+    transl[:, 1] = np.linspace(0, 2, n)
+    joints, _ = forward_kinematics(rest, R, transl)
+    return joints - np.array([0, 0, sole_heights(joints).min()])   # the lowest sole on z = 0
+
+
+def test_scale_from_feet_on_the_floor():
+    world = _walker()
+    n = len(world)
+    cam_C = np.stack([np.linspace(-1, 1, n), np.full(n, -3.0), np.full(n, 1.5)], 1)
+    cam_R = np.tile(np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), (n, 1, 1))
+    joints_cam = np.einsum("mji,mkj->mki", cam_R, world - cam_C[:, None])
+    true_scale = 2.5
+    est, diag = scale_from_people(cam_R, cam_C / true_scale, joints_cam, floor_known=True)
+    assert est.source == "people:floor" and est.scale == pytest.approx(true_scale, rel=1e-6)
+
+
+def test_floor_tilt_from_feet(rng):
+    world = _walker(80)
+    world[:, :, 0] += np.sin(np.linspace(0, 3, 80))[:, None]   # wander sideways: the feet cover an area
+    tilt = rx(0.15)
+    tilted = world @ tilt.T
+    n, d = floor_from_feet(tilted)
+    np.testing.assert_allclose(n, tilt @ np.array([0, 0, 1.0]), atol=1e-6)
+
+
+def test_contacts_need_low_and_slow_feet():
+    world = _walker(40)
+    frames = np.arange(40)
+    contacts = foot_contacts(world, frames, fps=30.0)
+    assert not contacts.any()      # gliding at 1.5 m/s: no foot is planted
+    still = np.repeat(world[:1], 40, axis=0)
+    assert foot_contacts(still, frames, fps=30.0).all()
+    lifted = still.copy()
+    lifted[:, [7, 10], 2] += 0.2
+    c = foot_contacts(lifted, frames, fps=30.0)
+    assert not c[:, 0].any() and c[:, 1].all()
+    np.testing.assert_allclose(sole_heights(still)[:, 0], 0.0, atol=1e-9)
