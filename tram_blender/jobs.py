@@ -1,13 +1,12 @@
 """Run the engine as a child process and read its JSON progress lines without blocking.
 
-Plain Python (no bpy), so the same runner serves the modal operator (polled from a timer), the
+No bpy (only the engine's stdlib-only progress protocol), so the same runner serves the modal operator (polled from a timer), the
 synchronous background path and tests. The child gets its own process group, so cancelling
 ends it and anything it started.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -16,6 +15,10 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+
+from ._engine import progress
+
+_parse = progress.parse_line
 
 
 @dataclass
@@ -41,18 +44,6 @@ class JobState:
             return "TRAM: starting engine..."
         pct = f" {100 * self.fraction:.0f}%" if self.total else ""
         return f"TRAM {self.stage}{pct} {self.message}".rstrip()
-
-
-def _parse(line: str) -> dict:
-    text = line.strip()
-    if text.startswith("{"):
-        try:
-            message = json.loads(text)
-            if isinstance(message, dict) and "event" in message:
-                return message
-        except json.JSONDecodeError:
-            pass
-    return {"event": "log", "message": text}
 
 
 class EngineJob:

@@ -137,16 +137,23 @@ class TRAM_OT_reconstruct(bpy.types.Operator):
             del request.command[i:i + 4]
         return request
 
-    def execute(self, context):
+    def _start_session(self, context):
+        """A started session, or None after reporting why not."""
         if _active:
             self.report({"ERROR"}, "a TRAM reconstruction is already running")
-            return {"CANCELLED"}
+            return None
         try:
             session = ReconstructSession(self._request(context))
         except RuntimeError as exc:
             self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
+            return None
         session.start()
+        return session
+
+    def execute(self, context):
+        session = self._start_session(context)
+        if session is None:
+            return {"CANCELLED"}
         try:
             session.job.wait(on_update=lambda state: print(state.status_text, flush=True)
                              if bpy.app.background else None)
@@ -158,15 +165,9 @@ class TRAM_OT_reconstruct(bpy.types.Operator):
     def invoke(self, context, event):
         if bpy.app.background:
             return self.execute(context)
-        if _active:
-            self.report({"ERROR"}, "a TRAM reconstruction is already running")
+        session = self._start_session(context)
+        if session is None:
             return {"CANCELLED"}
-        try:
-            session = ReconstructSession(self._request(context))
-        except RuntimeError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        session.start()
         _active.append(session)
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.1, window=context.window)
