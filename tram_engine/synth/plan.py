@@ -1,0 +1,122 @@
+"""Everything a synthetic scene contains, decided in numpy before Blender is involved.
+
+The bpy script (benchmarks/synth/render_scene.py) turns a ScenePlan into objects and keyframes;
+the ground truth comes from the same arrays, so what is rendered and what is written agree by
+construction. All randomness comes from one numpy SeedSequence per scene seed.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..skeleton import forward_kinematics, template_rest_joints
+from . import body, camera_paths, environment, motion
+from .settings import SynthSettings
+
+PERSON_SPACING_M = 2.5
+
+
+@dataclass
+class PersonPlan:
+    height: float
+    rest_joints: np.ndarray    # (24,3) canonical, pelvis at the origin
+    rotations: np.ndarray      # (F,24,3,3) 0 = global orientation in the world, 1..23 parent-relative
+    transl: np.ndarray         # (F,3) SMPL `transl` (the root position: the rest pelvis is at 0)
+    joints: np.ndarray         # (F,24,3) world
+    global_rotations: np.ndarray   # (F,24,3,3) each joint's frame in the world (drives the parts)
+    contacts: np.ndarray       # (F,2) bool
+    parts: list
+    colours: dict              # material -> sRGB
+
+
+@dataclass
+class ScenePlan:
+    settings: SynthSettings
+    K: np.ndarray
+    cam_R: np.ndarray          # (F,3,3) camera-to-world, OpenCV axes
+    cam_T: np.ndarray          # (F,3) camera centre
+    people: list
+    env: environment.Environment
+    keyframes: np.ndarray
+    studio_rotation: float     # radians about +Z of Workbench's world-space studio light
+    shadow_direction: np.ndarray   # (3,) unit vector towards the shadow-casting light
+
+    def mask_levels(self) -> np.ndarray:
+        """8-bit value of person k (1-based) in the mask PNGs: round(255 k / P)."""
+        P = len(self.people)
+        return np.round(255.0 * np.arange(1, P + 1) / P).astype(np.uint8)
+
+
+def build_plan(settings: SynthSettings, motion_path: str | Path) -> ScenePlan:
+    s = settings
+    streams = [np.random.default_rng(seq) for seq in np.random.SeedSequence(s.seed).spawn(4)]
+    rng_people, rng_camera, rng_env, rng_look = streams
+    clip = motion.load_amass(motion_path)
+    yaw0 = rng_people.uniform(0, 2 * np.pi)
+    people = []
+    for k in range(s.num_people):
+        height = float(rng_people.uniform(1.6, 1.85))
+        yaw = yaw0 + (rng_people.uniform(-0.4, 0.4) if k else 0.0)
+        start = (k * PERSON_SPACING_M * np.array([-np.sin(yaw0), np.cos(yaw0)])
+                 + (rng_people.uniform(-0.5, 0.5, 2) if k else 0.0))
+        R, t = motion.person_motion(clip, s.frames, s.fps, height, rng_people, yaw, start)
+        rest = template_rest_joints(height)
+        parts = body.body_parts(rest, height)
+        joints, G = forward_kinematics(rest, R, t)
+        t = t - [0.0, 0.0, body.lowest_point(parts, joints, G).min()]
+        joints, G = forward_kinematics(rest, R, t)   # recomputed so the GT invariant holds bit for bit
+        contacts = body.foot_contacts(parts, joints, G, s.fps)
+        people.append(PersonPlan(height, rest, R, t, joints, G, contacts, parts, body.appearance(rng_look)))
+    K = camera_paths.intrinsics(s.focal, s.width, s.height)
+    roots = np.stack([p.joints[:, 0] for p in people])
+    cam_R, cam_T = camera_paths.camera_track(s.preset, roots, people[0].height, K,
+                                             s.width, s.height, s.fps, rng_camera)
+    env = environment.layout(rng_env, [p.joints[:, 0, :2] for p in people], cam_T[:, :2])
+    keyframes = np.arange(0, s.frames, s.keyframe_every)
+    azimuth, elevation = rng_look.uniform(0, 2 * np.pi), rng_look.uniform(0.6, 1.1)
+    shadow = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    return ScenePlan(s, K, cam_R, cam_T, people, env, keyframes, float(rng_look.uniform(-np.pi, np.pi)), shadow)
+
+
+def ground_truth_arrays(plan: ScenePlan, masks: np.ndarray, depth: np.ndarray) -> dict:
+    """The gt.npz content (see tram_engine.synth.generate.GroundTruth)."""
+    s = plan.settings
+    stack = lambda name: np.stack([getattr(p, name) for p in plan.people])
+    return {
+        "K": plan.K,
+        "cam_R": plan.cam_R,
+        "cam_T": plan.cam_T,
+        "fps": np.float64(s.fps),
+        "image_size": np.array([s.width, s.height]),
+        "joints_world": stack("joints"),
+        "root_world": stack("joints")[:, :, 0],
+        "transl": stack("transl"),
+        "rotations": stack("rotations"),
+        "rest_joints": stack("rest_joints"),
+        "heights": np.array([p.height for p in plan.people]),
+        "contacts": stack("contacts"),
+        "masks": masks,
+        "mask_levels": plan.mask_levels(),
+        "keyframes": plan.keyframes,
+        "depth": depth,
+        "boxes": np.stack([b.as_row() for b in plan.env.boxes]),
+        "box_is_wall": np.array([b.kind == "wall" for b in plan.env.boxes]),
+        "floor": np.array(plan.env.floor),
+        "settings_json": np.array(s.canonical_json()),
+    }
+
+
+def write_npz(path: str | Path, arrays: dict) -> None:
+    """np.savez_compressed with fixed zip timestamps, so equal arrays give equal bytes."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, value in arrays.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, buf.getvalue())
