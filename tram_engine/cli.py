@@ -159,6 +159,16 @@ def _cmd_reconstruct(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    from .bench import format_table, run_suite, to_json
+
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    rows = run_suite(args.suite, stages=stages, baseline=args.baseline,
+                     log=(lambda m: print(m, file=sys.stderr)))
+    print(to_json(rows) if args.json else format_table(rows))
+    return 0
+
+
 def _cmd_models(args) -> int:
     from .models import model_status
 
@@ -280,6 +290,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache", help="stage cache folder (default: <output>.tram-cache next to the result)")
     p.add_argument("--progress", choices=("bar", "json", "none"), default="bar")
     p.set_defaults(func=_cmd_reconstruct)
+
+    p = sub.add_parser("bench", help="measure the stages on rendered ground-truth scenes and real data")
+    p.add_argument("suite", choices=("ci", "default"), help="ci: tiny scenes (CI); default: full-size scenes")
+    p.add_argument("--stages", default="camera,pipeline", help="comma-separated: camera, pipeline")
+    p.add_argument("--baseline", action="store_true", help="also run the camera without person masks")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_bench)
+
+    from .synth import add_cli as add_synth_cli
+
+    add_synth_cli(sub)
 
     p = sub.add_parser("models", help="list the model files each backend needs and whether they are present")
     p.add_argument("--models", help="models folder (default: $TRAM_MODELS_DIR or ~/.cache/tram/models)")

@@ -179,6 +179,7 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
             person = compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam,
                                     body.rest_joints, R[rows], C[rows], confidence=body.confidence,
                                     body_model="skeleton", name="person_0")
+            warnings = [w for w in warnings if "camera is assumed level" not in w]
             warnings.append("gravity and floor taken from the person's feet (no floor in the scene)")
         elif camera.static:
             warnings.append("the person did not move enough to find the floor's tilt: the camera is assumed level")

@@ -67,8 +67,8 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             K0 = np.array([focal, focal, W0 / 2.0, H0 / 2.0])
             focal_source = "user"
         else:
-            K0 = np.array([max(W0, H0)] * 2 + [W0 / 2.0, H0 / 2.0])  # TRAM's default, replaced by the search
-            focal_source = "estimated:reprojection-search"
+            K0 = np.array([max(W0, H0)] * 2 + [W0 / 2.0, H0 / 2.0])  # TRAM's default; the search replaces it
+            focal_source = "estimated:bundle-adjustment"
         search = options.search_focal if options.search_focal is not None else focal_source != "user"
         selection = select_keyframes(grays, small_masks)
         t_select = time.perf_counter()
@@ -84,10 +84,11 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         kmap = _KeyframeMap(pycolmap, work, images, small_masks, kf, K_small, options)
         focal_trials = []
         if search:
-            f_small, focal_trials = search_focal(kmap, kf, images, (grays[0].shape[1], grays[0].shape[0]))
-            K_small = np.array([f_small, f_small, K_small[2], K_small[3]])
-            reporter.progress("camera", 0, n, f"focal {f_small / scale:.0f} px")
-        rec = kmap.map(K_small)
+            rec, f_small, focal_trials = search_focal(kmap, (grays[0].shape[1], grays[0].shape[0]))
+            if rec is not None:
+                reporter.progress("camera", 0, n, f"focal {f_small / scale:.0f} px")
+        else:
+            rec = kmap.map(K_small)
         t_map = time.perf_counter()
         if rec is None or rec.num_reg_images() < 2:
             raise RuntimeError("the camera could not be reconstructed: too little texture or parallax outside the "
@@ -124,7 +125,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             "seconds_prepare_select": t_select - t0, "seconds_map": t_map - t_select,
             "seconds_register": time.perf_counter() - t_map, "seconds_total": time.perf_counter() - t0,
             "process_scale": scale, "focal_px": float(K_src[0]),
-            "focal_trials": [(f / scale, e) for f, e in focal_trials],
+            "focal_trials": [(a / scale, None if b is None else b / scale, e) for a, b, e in focal_trials],
         }
         reporter.progress("camera", n, n, "done")
         return est
@@ -198,7 +199,7 @@ class _KeyframeMap:
             self.db.unlink()
         pycolmap.set_random_seed(options.seed)
         reader = pycolmap.ImageReaderOptions()
-        fx, fy, cx, cy = K_small
+        fx, fy, cx, cy = _to_colmap(K_small)
         reader.camera_model = "PINHOLE"
         reader.camera_params = f"{fx},{fy},{cx},{cy}"
         if masks is not None:
@@ -218,28 +219,26 @@ class _KeyframeMap:
         pycolmap.match_sequential(self.db, matching_options=mopt, pairing_options=popt, device=pycolmap.Device.cpu)
         self.runs = 0
 
-    def map(self, K_small, image_names=None):
+    def map(self, K_small, refine_focal: bool = False):
         """Incremental mapping with the camera set to K_small; the largest model or None."""
         pycolmap = self.pycolmap
         db = pycolmap.Database.open(str(self.db))
         try:
             camera = db.read_all_cameras()[0]
-            camera.params = [float(v) for v in K_small]
+            camera.params = _to_colmap(K_small)
             db.update_camera(camera)
         finally:
             db.close()
         inc = pycolmap.IncrementalPipelineOptions()
         inc.num_threads = self.options.threads
         inc.random_seed = self.options.seed
-        inc.ba_refine_focal_length = False
+        inc.ba_refine_focal_length = refine_focal
         inc.ba_refine_principal_point = False
         inc.ba_refine_extra_params = False
         inc.min_model_size = 3
         # Video keyframes are close together: accept a smaller angle for the initial pair than photo
         # collections need (COLMAP's default is 16 degrees).
         inc.mapper.init_min_tri_angle = INIT_MIN_TRI_ANGLE_DEG
-        if image_names is not None:
-            inc.image_names = list(image_names)
         out = self.work / f"sparse{self.runs}"
         self.runs += 1
         out.mkdir(parents=True, exist_ok=True)
@@ -249,53 +248,38 @@ class _KeyframeMap:
         return max(recs.values(), key=lambda r: r.num_reg_images())
 
 
-# Focal candidates as multiples of max(W, H): horizontal fields of view from about 30 to 100 degrees.
-FOCAL_GRID = (0.45, 0.55, 0.67, 0.8, 0.95, 1.12, 1.33, 1.58, 1.87)
-FOCAL_SEARCH_KEYFRAMES = 16
-GOLDEN_STEPS = 4
+# Starting focal lengths for the search, as multiples of max(W, H) (horizontal fields of view
+# from about 35 to 85 degrees).
+FOCAL_STARTS = (0.55, 0.8, 1.1, 1.5)
 
 
-def search_focal(kmap: _KeyframeMap, keyframes, images, size_small) -> tuple[float, list]:
-    """TRAM's idea (tram-facts.md 1.5) with COLMAP: map a subset of keyframes with each candidate focal
-    length held fixed and keep the one with the lowest reprojection error (among those that register
-    the most images), then narrow it down by golden-section search between its neighbours."""
+def search_focal(kmap: "_KeyframeMap", size_small):
+    """Focal length when none is given: bundle adjustment refines it, started from several values.
+
+    TRAM searches candidates by reprojection error with each focal held fixed (tram-facts.md 1.5).
+    With COLMAP, held-fixed candidates score unreliably (the mapper drops the observations a wrong
+    focal cannot explain), but letting BA refine the focal from a few starts converges to the same
+    value from any start near enough; a start that stalls ends with a clearly higher error. So: the
+    run that registers the most keyframes with the lowest reprojection error wins.
+    Returns (the winning reconstruction, its focal, the trials as (start, final, error)).
+    """
     w, h = size_small
-    names = [images[f] for f in keyframes[:FOCAL_SEARCH_KEYFRAMES]]
-    tried: dict[float, tuple[int, float]] = {}
-
-    def score(f):
-        if f not in tried:
-            rec = kmap.map([f, f, w / 2.0, h / 2.0], image_names=names)
-            tried[f] = (0, np.inf) if rec is None else (rec.num_reg_images(), rec.compute_mean_reprojection_error())
-        return tried[f]
-
-    grid = [g * max(w, h) for g in FOCAL_GRID]
-    for f in grid:
-        score(f)
-    most = max(reg for reg, _ in tried.values())
-
-    def error(f):
-        reg, err = score(f)
-        return err if reg == most else np.inf
-
-    errors = [error(f) for f in grid]
-    best = int(np.argmin(errors))
-    # Golden-section search in log-focal between the best candidate's neighbours.
-    lo, hi = np.log(grid[max(best - 1, 0)]), np.log(grid[min(best + 1, len(grid) - 1)])
-    ratio = (np.sqrt(5) - 1) / 2
-    x1, x2 = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
-    e1, e2 = error(float(np.exp(x1))), error(float(np.exp(x2)))
-    for _ in range(GOLDEN_STEPS):
-        if e1 <= e2:
-            hi, x2, e2 = x2, x1, e1
-            x1 = hi - ratio * (hi - lo)
-            e1 = error(float(np.exp(x1)))
-        else:
-            lo, x1, e1 = x1, x2, e2
-            x2 = lo + ratio * (hi - lo)
-            e2 = error(float(np.exp(x2)))
-    focal = min(tried, key=lambda f: (tried[f][0] != most, tried[f][1]))
-    return focal, sorted((f, e) for f, (_, e) in tried.items())
+    trials, best, best_key = [], None, None
+    for g in FOCAL_STARTS:
+        start = g * max(w, h)
+        rec = kmap.map([start, start, w / 2.0, h / 2.0], refine_focal=True)
+        if rec is None:
+            trials.append((start, None, None))
+            continue
+        focal = _pinhole_params(next(iter(rec.cameras.values())))[0]
+        err = rec.compute_mean_reprojection_error()
+        trials.append((start, focal, err))
+        key = (-rec.num_reg_images(), err)
+        if best_key is None or key < best_key:
+            best, best_key = (rec, focal), key
+    if best is None:
+        return None, None, trials
+    return best[0], best[1], trials
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
@@ -305,11 +289,21 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy(src, dst)
 
 
+# COLMAP puts pixel centres at +0.5 (the top-left pixel spans [0, 1]); OpenCV and the result file
+# put them at integers. Principal points and keypoints shift by this much between the two.
+COLMAP_PIXEL_OFFSET = 0.5
+
+
+def _to_colmap(K) -> list:
+    fx, fy, cx, cy = (float(v) for v in K)
+    return [fx, fy, cx + COLMAP_PIXEL_OFFSET, cy + COLMAP_PIXEL_OFFSET]
+
+
 def _pinhole_params(camera):
     p = np.asarray(camera.params, dtype=np.float64)
     if len(p) == 3:       # SIMPLE_PINHOLE f, cx, cy
-        return p[0], p[0], p[1], p[2]
-    return p[0], p[1], p[2], p[3]
+        p = np.array([p[0], p[0], p[1], p[2]])
+    return p[0], p[1], p[2] - COLMAP_PIXEL_OFFSET, p[3] - COLMAP_PIXEL_OFFSET
 
 
 def _keyframe_poses(rec, keyframes, n):
@@ -329,7 +323,7 @@ def _keyframe_poses(rec, keyframes, n):
         uv, xyz = [], []
         for p2 in im.points2D:
             if p2.has_point3D():
-                uv.append(np.asarray(p2.xy))
+                uv.append(np.asarray(p2.xy) - COLMAP_PIXEL_OFFSET)
                 xyz.append(rec.points3D[p2.point3D_id].xyz)
         if uv:
             observations[f] = (np.array(uv, dtype=np.float64), np.array(xyz, dtype=np.float64))

@@ -1,0 +1,50 @@
+"""`tram bench ci` end to end on the tiny rendered scenes (the CI suite)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import shared_data
+from tram_engine.bench import StageTimer, format_table, run_suite
+
+
+@pytest.fixture(scope="module")
+def ci_rows():
+    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
+    return run_suite("ci", stages=("camera", "pipeline"), baseline=True, log=lambda m: None)
+
+
+def test_ci_suite_measures_every_stage(ci_rows):
+    by = {(r["scene"], r["stage"]): r for r in ci_rows}
+    walk = by[("tiny-walk", "camera:masked")]
+    assert not walk["static"] and walk["registered"] == 1.0
+    assert 0 <= walk["ate_m"] < 0.5 and np.isfinite(walk["ate_s_m"])
+    assert ("tiny-walk", "camera:unmasked") in by            # the --baseline run
+    assert by[("tiny-static", "camera:masked")]["static"]    # a static preset is detected as static
+    pipe = by[("tiny-walk", "pipeline")]
+    assert pipe["detected"] >= 0.9
+    for key in ("w_mpjpe100_mm", "wa_mpjpe100_mm", "rte_pct", "jitter_km_s3", "foot_sliding_mm"):
+        assert np.isfinite(pipe[key]) and pipe[key] >= 0, key
+    assert pipe["wa_mpjpe100_mm"] <= pipe["w_mpjpe100_mm"] + 1e-6   # aligning on all frames can only help
+    assert {"t_people_s", "t_camera_s"} <= set(pipe)
+    assert by[("tum-golden", "eval-traj (DynaSLAM vs GT)")]["ate_m"] == pytest.approx(0.016314, abs=5e-7)
+
+
+def test_table_and_json(ci_rows, capsys):
+    table = format_table(ci_rows)
+    header = table.splitlines()[0].split()
+    assert header[:2] == ["scene", "stage"] and "w_mpjpe100_mm" in header
+    assert "time per stage (tiny-walk)" in table and "peak memory" in table
+    from tram_engine.bench import to_json
+
+    assert json.loads(to_json(ci_rows))[0]["scene"] == "tiny-walk"
+
+
+def test_stage_timer_spans():
+    timer = StageTimer()
+    timer.progress("camera", 0, 10)
+    timer.progress("people", 1, 10)
+    timer.progress("camera:read", 5, 10)
+    assert set(timer.spans) == {"camera", "people"}
+    assert timer.spans["camera"][1] >= timer.spans["camera"][0]

@@ -1,0 +1,57 @@
+"""Camera and lite-pipeline goals on the full-size rendered walk-along scene (240 frames, 640x360).
+
+Renders once per machine (about 80 s, then cached by settings hash); the runs take a few minutes.
+"""
+
+import numpy as np
+import pytest
+
+from conftest import shared_data
+from tram_engine.bench import Scene, _frames, _masks, _scene, bench_pipeline
+from tram_engine.camera import estimate_camera, lite
+from tram_engine.camera.pipeline import apply_depth_scale
+from tram_engine.metrics.camera import ate, scale_error_percent
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def walk():
+    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
+    gt = _scene(Scene("walk-along", "walk-along", 240, 640, 360))
+    return gt, _frames(gt.video), _masks(gt)
+
+
+def test_masking_the_person_buys_at_least_3x(walk):
+    """Unmasked SfM is bimodal here: COLMAP's RANSAC usually rejects the walking person, but for
+    some seeds the person's features (nearly still in the image) break the map by 0.2 m. So the
+    comparison is over seeds: mean ATE, masked vs unmasked."""
+    gt, frames, masks = walk
+    K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
+    masked = [lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(seed=s)) for s in (0, 1)]
+    unmasked = [lite.estimate(frames, None, intrinsics=K, options=lite.LiteOptions(seed=s)) for s in range(4)]
+    assert all(e.valid.all() and len(e.t) == 240 for e in masked)   # every frame has a measured pose
+    ate_masked = [ate(e.t, gt.cam_T)["rmse"] for e in masked]
+    ate_unmasked = [ate(e.t, gt.cam_T)["rmse"] for e in unmasked]
+    assert max(ate_masked) <= 0.005
+    assert np.mean(ate_masked) * 3 <= np.mean(ate_unmasked), (ate_masked, ate_unmasked)
+    masked = estimate_camera(frames, masks, intrinsics=K)
+    depth = {int(k): d for k, d in zip(gt.keyframes, gt.depth)}
+    apply_depth_scale(masked, depth, masks, "depth:ground-truth")
+    assert scale_error_percent(masked.t, gt.cam_T) <= 3.0
+
+
+def test_focal_length_found_within_5_percent(walk):
+    gt, frames, masks = walk
+    est = estimate_camera(frames, masks)
+    assert est.focal_source == "estimated:bundle-adjustment"
+    assert abs(est.intrinsics[0] / gt.K[0, 0] - 1) <= 0.05
+
+
+def test_lite_pipeline_rte_and_scale(walk):
+    gt, _, _ = walk
+    row = bench_pipeline(gt)[0]
+    assert row["detected"] >= 0.95
+    assert row["rte_pct"] <= 5.0
+    assert row["scale_error_pct"] <= 10.0
+    assert np.isfinite(row["w_mpjpe100_mm"]) and np.isfinite(row["foot_sliding_mm"])

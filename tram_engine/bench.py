@@ -1,0 +1,223 @@
+"""`tram bench SUITE`: every stage measured against ground truth, in one table.
+
+Rendered scenes (tram synth) give camera, masks, depth and body ground truth; real data in
+../shared/data gives a real camera (7-Scenes) and the golden TUM trajectory. Stages:
+  camera    lite camera with the true masks and focal length (ATE Sim3, rotation error); with the
+            scene's true depth on keyframes (ATE-S, scale error); without a focal length (focal
+            error); static detection; --baseline adds an unmasked run (what masking buys).
+  pipeline  `tram reconstruct` (lite) on the video: human world metrics, the pipeline's own camera
+            (people-based scale), wall time and frames per second per stage.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .metrics.camera import ate, ate_s, relative_rotation_error, scale_error_percent
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    preset: str
+    frames: int
+    width: int
+    height: int
+    seed: int = 0
+
+
+SUITES = {
+    "ci": [Scene("tiny-walk", "walk-along", 48, 320, 180), Scene("tiny-static", "static", 48, 320, 180)],
+    "default": [Scene("walk-along", "walk-along", 240, 640, 360), Scene("orbit", "orbit", 240, 640, 360),
+                Scene("static", "static", 120, 640, 360)],
+}
+REAL = {"ci": ["tum-golden"], "default": ["tum-golden", "sevenscenes"]}
+
+
+class StageTimer:
+    """A progress reporter that records when each stage was first and last heard from."""
+
+    def __init__(self):
+        self.spans: dict[str, list[float]] = {}
+
+    def progress(self, stage, done, total, message=""):
+        now = time.perf_counter()
+        span = self.spans.setdefault(stage.split(":")[0], [now, now])
+        span[1] = now
+
+    def warning(self, message):
+        pass
+
+
+def _scene(scene: Scene):
+    from .synth import SynthSettings, load_ground_truth, synthesize
+
+    settings = SynthSettings(seed=scene.seed, frames=scene.frames, width=scene.width, height=scene.height,
+                             preset=scene.preset)
+    return load_ground_truth(synthesize(settings))
+
+
+def _frames(video: Path):
+    from .video import open_frames
+
+    return [img for _, img in open_frames(video).frames()]
+
+
+def _masks(gt):
+    return [(m > 0).astype(np.uint8) for m in gt.masks]
+
+
+def bench_camera(gt, baseline: bool) -> list[dict]:
+    from .camera import estimate_camera
+    from .camera.pipeline import apply_depth_scale
+
+    frames = _frames(gt.video)
+    K = gt.K
+    intr = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+    rows = []
+    runs = [("masked", _masks(gt))] + ([("unmasked", None)] if baseline else [])
+    for label, masks in runs:
+        t0 = time.perf_counter()
+        est = estimate_camera(frames, masks, intrinsics=intr)
+        seconds = time.perf_counter() - t0
+        row = {"stage": f"camera:{label}", "frames": len(frames), "seconds": seconds,
+               "fps": len(frames) / seconds, "static": est.static,
+               "registered": float(est.valid.mean())}
+        if not est.static:
+            row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
+            row["rre_deg"] = relative_rotation_error(est.R, gt.cam_R)["mean"]
+            if label == "masked":
+                depth = {int(k): d for k, d in zip(gt.keyframes, gt.depth)}
+                apply_depth_scale(est, depth, masks, "depth:ground-truth")
+                row["ate_s_m"] = ate_s(est.t, gt.cam_T)["rmse"]
+                row["scale_error_pct"] = scale_error_percent(est.t, gt.cam_T)
+        rows.append(row)
+    t0 = time.perf_counter()
+    est = estimate_camera(frames, _masks(gt))
+    rows.append({"stage": "camera:focal-search", "frames": len(frames), "seconds": time.perf_counter() - t0,
+                 "focal_error_pct": 100 * abs(est.intrinsics[0] / K[0, 0] - 1) if not est.static else None,
+                 "static": est.static})
+    return rows
+
+
+def bench_pipeline(gt) -> list[dict]:
+    from .metrics.human import foot_sliding, jitter, rte, w_mpjpe, wa_mpjpe
+    from .pipeline import reconstruct
+
+    timer = StageTimer()
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        result = reconstruct(gt.video, Path(tmp) / "shot.npz", reporter=timer)
+        seconds = time.perf_counter() - t0
+    person = result.people[0]
+    frames = person.frames
+    gt_joints = gt.joints_world[0][frames]
+    pred = np.asarray(person.joints_world, dtype=np.float64)
+    row = {"stage": "pipeline", "frames": result.source.num_frames, "seconds": seconds,
+           "fps": result.source.num_frames / seconds, "detected": len(frames) / result.source.num_frames,
+           "w_mpjpe100_mm": w_mpjpe(pred, gt_joints), "wa_mpjpe100_mm": wa_mpjpe(pred, gt_joints),
+           "rte_pct": rte(pred, gt_joints), "jitter_km_s3": jitter(pred, fps=gt.fps),
+           "foot_sliding_mm": foot_sliding(pred, gt.contacts[0][frames], up_axis=2),
+           "scale_source": result.camera.scale_source, "static": result.camera.static}
+    if not result.camera.static:
+        row["ate_m"] = ate(result.camera.t, gt.cam_T)["rmse"]
+        row["ate_s_m"] = ate_s(result.camera.t, gt.cam_T)["rmse"]
+        row["scale_error_pct"] = scale_error_percent(result.camera.t, gt.cam_T)
+    for stage, (a, b) in timer.spans.items():
+        row[f"t_{stage}_s"] = b - a
+    return [row]
+
+
+def bench_real(name: str) -> list[dict]:
+    from .metrics.trajectory import Trajectory, absolute_trajectory_error, read_trajectory
+
+    if name == "tum-golden":
+        root = SHARED / "tum_fr3_walking_xyz"
+        if not root.is_dir():
+            return []
+        stats = absolute_trajectory_error(read_trajectory(root / "estimates_dynaslam/fr3_walk_xyz/CameraTrajectory_0.txt"),
+                                          read_trajectory(root / "groundtruth.txt"), "se3")
+        return [{"stage": "eval-traj (DynaSLAM vs GT)", "ate_m": stats["rmse"], "pairs": stats["pairs"]}]
+    root = SHARED / "sevenscenes_rgbd_subset" / "frames"
+    if not root.is_dir():
+        return []
+    import cv2
+
+    from .camera import estimate_camera
+    from .camera.pipeline import apply_depth_scale
+
+    frames = [cv2.imread(str(root / f"frame-{i:06d}.color.jpg")) for i in range(150)]
+    gt = np.array([np.loadtxt(root / f"frame-{i:06d}.pose.txt") for i in range(150)])
+    depth = {}
+    for i in range(150):
+        raw = cv2.imread(str(root / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+        d = raw.astype(np.float32) / 1000.0
+        d[(raw == 0) | (raw == 65535)] = 0
+        depth[i] = d
+    t0 = time.perf_counter()
+    est = estimate_camera(frames, intrinsics=[585, 585, 320, 240])
+    seconds = time.perf_counter() - t0
+    row = {"stage": "camera (sensor depth scale)", "frames": 150, "seconds": seconds, "fps": 150 / seconds,
+           "ate_m": ate(est.t, gt[:, :3, 3])["rmse"]}
+    apply_depth_scale(est, depth, None, "depth:sensor")
+    row["ate_s_m"] = ate_s(est.t, gt[:, :3, 3])["rmse"]
+    row["scale_error_pct"] = scale_error_percent(est.t, gt[:, :3, 3])
+    _ = Trajectory  # imported for type parity with eval-traj
+    return [row]
+
+
+def run_suite(suite: str, stages=("camera", "pipeline"), baseline: bool = False, log=print) -> list[dict]:
+    if suite not in SUITES:
+        raise ValueError(f"unknown suite {suite!r} (choose from {', '.join(SUITES)})")
+    rows = []
+    for scene in SUITES[suite]:
+        log(f"[bench] {scene.name}: rendering / loading the scene")
+        gt = _scene(scene)
+        for stage in stages:
+            log(f"[bench] {scene.name}: {stage}")
+            fn = {"camera": lambda: bench_camera(gt, baseline), "pipeline": lambda: bench_pipeline(gt)}[stage]
+            for row in fn():
+                rows.append({"scene": scene.name, **row})
+    for name in REAL[suite]:
+        log(f"[bench] {name}")
+        for row in bench_real(name):
+            rows.append({"scene": name, **row})
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    for row in rows:
+        row.setdefault("peak_rss_mb", peak)
+    return rows
+
+
+COLUMNS = [("scene", "{}"), ("stage", "{}"), ("frames", "{}"), ("fps", "{:.1f}"), ("ate_m", "{:.4f}"),
+           ("ate_s_m", "{:.4f}"), ("scale_error_pct", "{:.1f}"), ("rre_deg", "{:.3f}"), ("focal_error_pct", "{:.1f}"),
+           ("static", "{}"), ("detected", "{:.2f}"), ("w_mpjpe100_mm", "{:.0f}"), ("wa_mpjpe100_mm", "{:.0f}"),
+           ("rte_pct", "{:.2f}"), ("jitter_km_s3", "{:.1f}"), ("foot_sliding_mm", "{:.1f}")]
+
+
+def format_table(rows: list[dict]) -> str:
+    used = [(k, f) for k, f in COLUMNS if any(r.get(k) is not None for r in rows)]
+    cells = [[k for k, _ in used]]
+    for r in rows:
+        cells.append([("-" if r.get(k) is None else f.format(r[k])) for k, f in used])
+    widths = [max(len(row[i]) for row in cells) for i in range(len(used))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in cells]
+    timing = [r for r in rows if any(k.startswith("t_") for k in r)]
+    for r in timing:
+        parts = ", ".join(f"{k[2:-2]} {v:.1f} s" for k, v in r.items() if k.startswith("t_"))
+        lines.append(f"time per stage ({r['scene']}): {parts}")
+    if rows:
+        lines.append(f"peak memory: {max(r.get('peak_rss_mb', 0) for r in rows):.0f} MB")
+    return "\n".join(lines)
+
+
+def to_json(rows: list[dict]) -> str:
+    return json.dumps(rows, indent=2, default=lambda v: v.item() if hasattr(v, "item") else str(v))
