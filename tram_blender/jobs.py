@@ -1,8 +1,8 @@
 """Run the engine as a child process and read its JSON progress lines without blocking.
 
-No bpy (only the engine's stdlib-only progress protocol), so the same runner serves the modal operator (polled from a timer), the
-synchronous background path and tests. The child gets its own process group, so cancelling
-ends it and anything it started.
+No bpy (only the engine's stdlib-only progress protocol), so the same runner serves the modal
+operator (polled from a timer), the synchronous background path and tests. The child gets its
+own process group, so cancelling ends it and anything it started.
 """
 
 from __future__ import annotations

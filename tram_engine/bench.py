@@ -138,31 +138,22 @@ def bench_pipeline(gt) -> list[dict]:
 
 
 def bench_real(name: str) -> list[dict]:
-    from .metrics.trajectory import Trajectory, absolute_trajectory_error, read_trajectory
+    from .metrics.trajectory import absolute_trajectory_error, read_trajectory
 
     if name == "tum-golden":
         root = SHARED / "tum_fr3_walking_xyz"
         if not root.is_dir():
             return []
-        stats = absolute_trajectory_error(read_trajectory(root / "estimates_dynaslam/fr3_walk_xyz/CameraTrajectory_0.txt"),
-                                          read_trajectory(root / "groundtruth.txt"), "se3")
+        est = read_trajectory(root / "estimates_dynaslam" / "fr3_walk_xyz" / "CameraTrajectory_0.txt")
+        stats = absolute_trajectory_error(est, read_trajectory(root / "groundtruth.txt"), "se3")
         return [{"stage": "eval-traj (DynaSLAM vs GT)", "ate_m": stats["rmse"], "pairs": stats["pairs"]}]
     root = SHARED / "sevenscenes_rgbd_subset" / "frames"
     if not root.is_dir():
         return []
-    import cv2
-
     from .camera import estimate_camera
     from .camera.pipeline import apply_depth_scale
 
-    frames = [cv2.imread(str(root / f"frame-{i:06d}.color.jpg")) for i in range(150)]
-    gt = np.array([np.loadtxt(root / f"frame-{i:06d}.pose.txt") for i in range(150)])
-    depth = {}
-    for i in range(150):
-        raw = cv2.imread(str(root / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
-        d = raw.astype(np.float32) / 1000.0
-        d[(raw == 0) | (raw == 65535)] = 0
-        depth[i] = d
+    frames, gt, depth = load_sevenscenes(root)
     t0 = time.perf_counter()
     est = estimate_camera(frames, intrinsics=[585, 585, 320, 240])
     seconds = time.perf_counter() - t0
@@ -171,8 +162,19 @@ def bench_real(name: str) -> list[dict]:
     apply_depth_scale(est, depth, None, "depth:sensor")
     row["ate_s_m"] = ate_s(est.t, gt[:, :3, 3])["rmse"]
     row["scale_error_pct"] = scale_error_percent(est.t, gt[:, :3, 3])
-    _ = Trajectory  # imported for type parity with eval-traj
     return [row]
+
+
+def load_sevenscenes(root: Path, count: int = 150):
+    """The 7-Scenes subset: colour frames, 4x4 camera-to-world poses, metric depth maps by frame."""
+    import cv2
+
+    from .camera.inputs import read_depth
+
+    frames = [cv2.imread(str(root / f"frame-{i:06d}.color.jpg")) for i in range(count)]
+    poses = np.array([np.loadtxt(root / f"frame-{i:06d}.pose.txt") for i in range(count)])
+    depth = {i: read_depth(root / f"frame-{i:06d}.depth.png") for i in range(count)}
+    return frames, poses, depth
 
 
 def run_suite(suite: str, stages=("camera", "pipeline"), baseline: bool = False, log=print) -> list[dict]:

@@ -5,10 +5,7 @@ import sys
 import zipfile
 from pathlib import Path
 
-import numpy as np
-import pytest
 
-import bpy
 from helpers.synthetic import random_result, write_official_folder
 from tram_blender.ops.check_engine import check_engine
 from tram_engine.contract import save_result

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_data
+from tram_engine.bench import load_sevenscenes
 from tram_engine.camera import estimate_camera
 from tram_engine.camera.keyframes import select_keyframes
 from tram_engine.camera.pipeline import apply_depth_scale
@@ -21,15 +22,7 @@ def _traj(P):
 
 @pytest.fixture(scope="module")
 def sevenscenes():
-    root = shared_data("sevenscenes_rgbd_subset", "frames")
-    frames = [cv2.imread(str(root / f"frame-{i:06d}.color.jpg")) for i in range(150)]
-    gt = np.array([np.loadtxt(root / f"frame-{i:06d}.pose.txt") for i in range(150)])
-    depth = {}
-    for i in range(150):
-        raw = cv2.imread(str(root / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
-        d = raw.astype(np.float32) / 1000.0
-        d[(raw == 0) | (raw == 65535)] = 0
-        depth[i] = d
+    frames, gt, depth = load_sevenscenes(shared_data("sevenscenes_rgbd_subset", "frames"))
     est = estimate_camera(frames, intrinsics=[585, 585, 320, 240])
     return est, gt, depth
 

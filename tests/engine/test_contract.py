@@ -1,7 +1,5 @@
 import json
-import os
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -25,7 +25,8 @@ def test_quaternion_round_trip_including_half_turns(rng):
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1, atol=1e-12)
     np.testing.assert_allclose(g.quat_to_matrix(q), R, atol=1e-10)
     # (w, x, y, z) order: 90 degrees about z
-    np.testing.assert_allclose(g.matrix_to_quat(g.rz(np.pi / 2)), [np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)], atol=1e-12)
+    expected = [np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)]
+    np.testing.assert_allclose(g.matrix_to_quat(g.rz(np.pi / 2)), expected, atol=1e-12)
 
 
 def test_quat_continuous_removes_sign_flips(rng):

@@ -54,7 +54,8 @@ def random_result(rng, num_frames=30, num_people=2, start=5) -> Result:
     return Result(
         source=Source(video="/videos/take.mp4", fps=29.97, width=1280, height=720, frame_count=start + num_frames + 10,
                       frame_range=(start, start + num_frames)),
-        camera=CameraTrack(intrinsics=np.array([1000.0, 1001.0, 640.5, 359.5]), R=R, t=C, valid=np.ones(num_frames, bool),
+        camera=CameraTrack(intrinsics=np.array([1000.0, 1001.0, 640.5, 359.5]), R=R, t=C,
+                           valid=np.ones(num_frames, bool),
                            static=False, scale=1.7, scale_source="metric-depth:test", focal_source="user"),
         people=people, take="take", engine_version="test", backends={"camera": "lite", "body": "lite"},
         settings={"height": 1.75}, warnings=["a warning"],

@@ -212,7 +212,8 @@ def _validate(result: Result, where: str) -> None:
                               f"expected 0 <= start < end <= frame_count ({s.frame_count})")
     for stage in result.backends:
         if stage not in STAGES:
-            raise ResultFileError(f"{where}: field 'backends' names unknown stage {stage!r} (stages: {', '.join(STAGES)})")
+            raise ResultFileError(f"{where}: field 'backends' names unknown stage {stage!r} "
+                                  f"(stages: {', '.join(STAGES)})")
     dims = {"F": s.num_frames}
     cam = result.camera
     for name, (shape, kind) in CAMERA_FIELDS.items():

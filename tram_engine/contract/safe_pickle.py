@@ -240,7 +240,7 @@ def load_npy_object(path) -> object:
             shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
         else:
             shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
-        if dtype != object:
+        if not dtype.hasobject:
             fh.seek(0)
             return np.load(fh, allow_pickle=False)
         arr = SafeUnpickler(fh, encoding="latin1").load()

@@ -52,7 +52,8 @@ class SynthSettings:
         if self.fps <= 0 or self.focal <= 0:
             raise ValueError("synth fps and focal must be positive")
         if self.motion not in MOTIONS and not self.motion.endswith(".npz"):
-            raise ValueError(f"unknown motion {self.motion!r}; choose one of {', '.join(MOTIONS)} or an AMASS .npz path")
+            raise ValueError(f"unknown motion {self.motion!r}; choose one of {', '.join(MOTIONS)} "
+                             "or an AMASS .npz path")
 
     def to_dict(self) -> dict:
         return asdict(self)
