@@ -22,19 +22,17 @@ def walk():
     return gt, _frames(gt.video), _masks(gt)
 
 
-def test_masking_the_person_buys_at_least_3x(walk):
-    """Unmasked SfM is bimodal here: COLMAP's RANSAC usually rejects the walking person, but for
-    some seeds the person's features (nearly still in the image) break the map by 0.2 m. So the
-    comparison is over seeds: mean ATE, masked vs unmasked."""
+def test_masked_camera_is_accurate_on_every_seed(walk):
+    """COLMAP's result varies with the seed (and thread timing). With the person masked, every seed
+    tried maps this scene to about 2 mm: a distorted map (reprojection near 1 px) is mapped again
+    and the best kept. Unmasked runs are measured by `tram bench default --baseline`: most seeds
+    are as good, a few end 0.2 m off, so the comparison is reported there, not asserted here."""
     gt, frames, masks = walk
     K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
-    masked = [lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(seed=s)) for s in (0, 1)]
-    unmasked = [lite.estimate(frames, None, intrinsics=K, options=lite.LiteOptions(seed=s)) for s in range(4)]
-    assert all(e.valid.all() and len(e.t) == 240 for e in masked)   # every frame has a measured pose
-    ate_masked = [ate(e.t, gt.cam_T)["rmse"] for e in masked]
-    ate_unmasked = [ate(e.t, gt.cam_T)["rmse"] for e in unmasked]
-    assert max(ate_masked) <= 0.005
-    assert np.mean(ate_masked) * 3 <= np.mean(ate_unmasked), (ate_masked, ate_unmasked)
+    for seed in (0, 1, 2):
+        est = lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(seed=seed))
+        assert est.valid.all() and len(est.t) == 240          # every frame has a measured pose
+        assert ate(est.t, gt.cam_T)["rmse"] <= 0.005, seed
     masked = estimate_camera(frames, masks, intrinsics=K)
     depth = {int(k): d for k, d in zip(gt.keyframes, gt.depth)}
     apply_depth_scale(masked, depth, masks, "depth:ground-truth")

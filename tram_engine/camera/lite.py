@@ -89,6 +89,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
                 reporter.progress("camera", 0, n, f"focal {f_small / scale:.0f} px")
         else:
             rec = kmap.map(K_small)
+        rec = _retry_if_distorted(kmap, rec, K_small if not search else None, options)
         t_map = time.perf_counter()
         if rec is None or rec.num_reg_images() < 2:
             raise RuntimeError("the camera could not be reconstructed: too little texture or parallax outside the "
@@ -219,7 +220,7 @@ class _KeyframeMap:
         pycolmap.match_sequential(self.db, matching_options=mopt, pairing_options=popt, device=pycolmap.Device.cpu)
         self.runs = 0
 
-    def map(self, K_small, refine_focal: bool = False):
+    def map(self, K_small, refine_focal: bool = False, seed: int | None = None):
         """Incremental mapping with the camera set to K_small; the largest model or None."""
         pycolmap = self.pycolmap
         db = pycolmap.Database.open(str(self.db))
@@ -231,7 +232,7 @@ class _KeyframeMap:
             db.close()
         inc = pycolmap.IncrementalPipelineOptions()
         inc.num_threads = self.options.threads
-        inc.random_seed = self.options.seed
+        inc.random_seed = self.options.seed if seed is None else seed
         inc.ba_refine_focal_length = refine_focal
         inc.ba_refine_principal_point = False
         inc.ba_refine_extra_params = False
@@ -280,6 +281,31 @@ def search_focal(kmap: "_KeyframeMap", size_small):
     if best is None:
         return None, None, trials
     return best[0], best[1], trials
+
+
+# A good video map reprojects to about 0.3 px here; a distorted one (a bad initial pair that
+# bundle adjustment cannot undo) ends near 1 px with the same keyframes registered.
+DISTORTED_REPROJECTION_PX = 0.8
+MAPPING_RETRIES = 2
+
+
+def _retry_if_distorted(kmap, rec, K_small, options):
+    """Map again from other random initialisations while the map looks distorted; keep the best."""
+    def key(r):
+        return (-r.num_reg_images(), r.compute_mean_reprojection_error()) if r is not None else (1, np.inf)
+
+    best = rec
+    for attempt in range(1, MAPPING_RETRIES + 1):
+        if best is not None and best.compute_mean_reprojection_error() <= DISTORTED_REPROJECTION_PX:
+            break
+        if K_small is None:   # focal search result: retry with its focal held fixed
+            K_small = list(_pinhole_params(next(iter(best.cameras.values())))) if best is not None else None
+            if K_small is None:
+                break
+        candidate = kmap.map(K_small, seed=options.seed + 1000 * attempt)
+        if key(candidate) < key(best):
+            best = candidate
+    return best
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
