@@ -285,7 +285,7 @@ def search_focal(kmap: "_KeyframeMap", size_small):
 
 # A good video map reprojects to about 0.3 px here; a distorted one (a bad initial pair that
 # bundle adjustment cannot undo) ends near 1 px with the same keyframes registered.
-DISTORTED_REPROJECTION_PX = 0.8
+DISTORTED_REPROJECTION_PX = 0.6
 MAPPING_RETRIES = 2
 
 
