@@ -8,7 +8,7 @@ import pytest
 
 from conftest import shared_data
 from tram_engine.bench import Scene, _frames, _masks, _scene, bench_pipeline
-from tram_engine.camera import estimate_camera, lite  # noqa: F401
+from tram_engine.camera import estimate_camera, lite
 from tram_engine.camera.pipeline import apply_depth_scale
 from tram_engine.metrics.camera import ate, scale_error_percent
 
