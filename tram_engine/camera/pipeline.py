@@ -49,7 +49,7 @@ def apply_depth_scale(est: CameraEstimate, depth_maps: dict, masks, source: str)
         est.warnings.append("depth was given but no keyframe has a depth map: the trajectory stays up to scale")
         return
     scale = estimate_scale(samples, source)
-    floor_shift = np.zeros(3)  # the world origin is on the floor, so scaling keeps the floor at z = 0
-    est.apply_similarity(np.eye(3), floor_shift, scale.scale)
+    # Scaling about the world origin, which lies on the floor, keeps the floor at z = 0.
+    est.apply_similarity(np.eye(3), np.zeros(3), scale.scale)
     est.scale, est.scale_source = scale.scale, source
     est.stats["keyframe_scales"] = [(f, s) for f, s in scale.per_keyframe]
