@@ -103,14 +103,4 @@ class TRAM_OT_import_tram_folder(_ImportProps, bpy.types.Operator):
         return {"FINISHED"}
 
 
-_classes = (TRAM_OT_import_result, TRAM_OT_import_tram_folder)
-
-
-def register():
-    for cls in _classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(_classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory((TRAM_OT_import_result, TRAM_OT_import_tram_folder))

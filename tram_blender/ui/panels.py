@@ -56,14 +56,4 @@ class TRAM_PT_clip(_TramPanel, bpy.types.Panel):
     bl_idname = "TRAM_PT_clip"
 
 
-_classes = (TRAM_PT_view3d, TRAM_PT_sequencer, TRAM_PT_clip)
-
-
-def register():
-    for cls in _classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(_classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory((TRAM_PT_view3d, TRAM_PT_sequencer, TRAM_PT_clip))
