@@ -101,7 +101,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         _register_between(grays, R_cw, t_cw, measured, kf_obs, K_small, reporter, n)
         R_wc = np.swapaxes(R_cw, 1, 2)
         C = -np.einsum("fij,fj->fi", R_wc, t_cw)
-        K_src = K_small / np.array([scale, scale, scale, scale])
+        K_src = K_small / scale
         if focal_source == "user" and intrinsics is not None:
             K_src = np.asarray(intrinsics, dtype=np.float64)
         points = np.array([p.xyz for p in rec.points3D.values()]) if rec.num_points3D() else np.zeros((0, 3))
@@ -111,9 +111,8 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             depths.append((f + start, uv / scale, Xc[:, 2]))
         missing = [f + start for f in kf if f not in kf_obs]
         est = CameraEstimate(R=R_wc, t=C, intrinsics=K_src, valid=measured, start=start, image_size=(W0, H0),
-                             static=False,
-                             focal_source=focal_source, keyframes=[f + start for f in kf], points=points,
-                             keyframe_depths=depths)
+                             static=False, focal_source=focal_source, keyframes=[f + start for f in kf],
+                             points=points, keyframe_depths=depths)
         if missing:
             est.warnings.append(f"{len(missing)} keyframes were not registered by SfM (frames {missing[:10]}"
                                 f"{'...' if len(missing) > 10 else ''}); their poses come from tracking")
