@@ -23,6 +23,7 @@ import numpy as np
 from . import __version__
 from .body.lite import BodyTrack, fit_body
 from .camera.base import CameraEstimate
+from .camera.gravity import rotation_between
 from .contract import CameraTrack, Result, Source, save_result
 from .people import PeopleTrack, detect_people
 from .progress import NullReporter
@@ -173,7 +174,7 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
         # No floor from the scene: the floor is where the person's feet go.
         plane = floor_from_feet(person.joints_world)
         if plane is not None:
-            tilt = _rotation_to_up(plane[0])
+            tilt = rotation_between(plane[0], np.array([0.0, 0.0, 1.0]))
             R = np.einsum("ij,fjk->fik", tilt, R)
             C = C @ tilt.T
             person = compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam,
@@ -203,13 +204,6 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
         result.extra["floor_shift_m"] = -floor
     smooth_root_and_plant(result.people[0], fps)
     return result
-
-
-def _rotation_to_up(normal: np.ndarray) -> np.ndarray:
-    """Smallest rotation taking `normal` onto +Z."""
-    from .camera.gravity import rotation_between
-
-    return rotation_between(normal, np.array([0.0, 0.0, 1.0]))
 
 
 def _jsonable(value):

@@ -51,3 +51,10 @@ def test_template_scales_with_height():
     np.testing.assert_allclose(b, a * 1.1)
     # a standing T-pose: head above pelvis above ankles, left side on +X
     assert a[15, 1] > a[0, 1] > a[7, 1] and a[16, 0] > 0 > a[17, 0]
+
+
+def test_frame_runs_split_at_gaps():
+    from tram_engine.skeleton import frame_runs
+
+    runs = frame_runs(np.array([3, 4, 5, 9, 10, 20]))
+    assert [(r.start, r.stop) for r in runs] == [(0, 3), (3, 5), (5, 6)]

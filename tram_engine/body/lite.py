@@ -13,7 +13,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from ..geometry import matrix_to_quat, quat_to_matrix
-from ..skeleton import forward_kinematics
+from ..skeleton import forward_kinematics, frame_runs
 from .skeleton_fit import fit_skeleton
 
 # BlazePose landmark index for the SMPL joints it observes directly.
@@ -84,20 +84,13 @@ def root_translation(posed: np.ndarray, uv: np.ndarray, weight: np.ndarray, K) -
     return out
 
 
-def _runs(frames: np.ndarray):
-    """Slices of consecutive frame indices."""
-    breaks = np.flatnonzero(np.diff(frames) != 1) + 1
-    edges = np.concatenate([[0], breaks, [len(frames)]])
-    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
-
-
 def smooth_rotations(R: np.ndarray, frames: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian smoothing of rotations along time (per joint, quaternions on one hemisphere)."""
     if sigma <= 0:
         return R
     q = matrix_to_quat(R)
     out = q.copy()
-    for run in _runs(frames):
+    for run in frame_runs(frames):
         seg = q[run].copy()
         for i in range(1, len(seg)):
             flip = np.sum(seg[i] * seg[i - 1], axis=-1) < 0
@@ -112,7 +105,7 @@ def smooth_positions(x: np.ndarray, frames: np.ndarray, sigma: float) -> np.ndar
     if sigma <= 0:
         return x
     out = x.copy()
-    for run in _runs(frames):
+    for run in frame_runs(frames):
         if run.stop - run.start > 2:
             out[run] = gaussian_filter1d(x[run], sigma, axis=0, mode="nearest")
     return out

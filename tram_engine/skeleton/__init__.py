@@ -7,11 +7,12 @@ from .smpl_tree import (
     LEFT_FOOT_JOINTS,
     RIGHT_FOOT_JOINTS,
     forward_kinematics,
+    frame_runs,
     local_from_global,
     template_rest_joints,
 )
 
 __all__ = [
     "SMPL_JOINT_NAMES", "SMPL_PARENTS", "NUM_JOINTS", "LEFT_FOOT_JOINTS", "RIGHT_FOOT_JOINTS",
-    "forward_kinematics", "local_from_global", "template_rest_joints",
+    "forward_kinematics", "frame_runs", "local_from_global", "template_rest_joints",
 ]

@@ -56,6 +56,14 @@ def forward_kinematics(rest_joints: np.ndarray, local_rotations: np.ndarray,
     return P, G
 
 
+def frame_runs(frames: np.ndarray) -> list[slice]:
+    """Slices of consecutive frame indices (a track's detections can have gaps)."""
+    frames = np.asarray(frames)
+    breaks = np.flatnonzero(np.diff(frames) != 1) + 1
+    edges = np.concatenate([[0], breaks, [len(frames)]])
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+
+
 def local_from_global(global_rotations: np.ndarray) -> np.ndarray:
     """Inverse of the rotation part of forward kinematics."""
     G = np.asarray(global_rotations, dtype=np.float64)

@@ -6,7 +6,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from ..contract.schema import PersonTrack
-from ..skeleton import forward_kinematics
+from ..skeleton import forward_kinematics, frame_runs
 
 CONTACT_HEIGHT_M = 0.05
 CONTACT_SPEED_MPS = 0.6
@@ -14,12 +14,6 @@ SNAP_LIMIT_M = 0.10          # a slow lowest foot this close to the floor is sta
 ROOT_SIGMA_FRAMES = 3.0      # TRAM's world-root smoothing
 SIDES = ((7, 10), (8, 11))   # (ankle, toe) for left and right
 ABOVE_SOLE = {7: 0.07, 8: 0.07, 10: 0.02, 11: 0.02}
-
-
-def _runs(frames):
-    breaks = np.flatnonzero(np.diff(frames) != 1) + 1
-    edges = np.concatenate([[0], breaks, [len(frames)]])
-    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
 
 
 def sole_heights(joints_world: np.ndarray) -> np.ndarray:
@@ -43,7 +37,7 @@ def foot_speeds(joints_world: np.ndarray, frames: np.ndarray, fps: float) -> np.
         for joint in (ankle, toe):
             p = joints_world[:, joint, :2]
             v = np.zeros(len(p))
-            for run in _runs(frames):
+            for run in frame_runs(frames):
                 seg = p[run]
                 if len(seg) > 1:
                     d = np.linalg.norm(np.diff(seg, axis=0), axis=1) * fps
@@ -58,7 +52,7 @@ def smooth_root_and_plant(person: PersonTrack, fps: float) -> None:
     frames = person.frames
     root = person.joints_world[:, 0].copy()
     smoothed = root.copy()
-    for run in _runs(frames):
+    for run in frame_runs(frames):
         if run.stop - run.start > 2:
             smoothed[run] = gaussian_filter1d(root[run], ROOT_SIGMA_FRAMES, axis=0, mode="nearest")
     shift = smoothed - root
@@ -74,7 +68,7 @@ def smooth_root_and_plant(person: PersonTrack, fps: float) -> None:
     good = np.isfinite(dz)
     if good.any():
         dz = np.interp(idx, idx[good], dz[good])
-        for run in _runs(frames):
+        for run in frame_runs(frames):
             if run.stop - run.start > 2:
                 dz[run] = gaussian_filter1d(dz[run], 2.0, mode="nearest")
         person.joints_world[:, :, 2] += dz[:, None]
@@ -96,12 +90,11 @@ def floor_from_feet(joints_world: np.ndarray, min_spread_m: float = 0.25, thresh
     cover enough of the floor to fix its tilt.
     """
     rng = rng or np.random.default_rng(0)
-    heights = sole_heights(joints_world)
-    side = np.argmin(heights, axis=1)
-    joint = np.where(side == 0, np.where(joints_world[:, 7, 2] - 0.07 < joints_world[:, 10, 2] - 0.02, 7, 10),
-                     np.where(joints_world[:, 8, 2] - 0.07 < joints_world[:, 11, 2] - 0.02, 8, 11))
-    offset = np.where(np.isin(joint, (7, 8)), 0.07, 0.02)
-    pts = joints_world[np.arange(len(joint)), joint] - offset[:, None] * np.array([0, 0, 1.0])
+    feet = list(ABOVE_SOLE)
+    offsets = np.array([ABOVE_SOLE[j] for j in feet])
+    lowest = np.argmin(joints_world[:, feet, 2] - offsets, axis=1)
+    pts = joints_world[np.arange(len(lowest)), np.array(feet)[lowest]].copy()
+    pts[:, 2] -= offsets[lowest]
     if len(pts) < 20:
         return None
     spread = np.linalg.svd(pts[:, :2] - pts[:, :2].mean(0), compute_uv=False) / np.sqrt(len(pts))

@@ -14,9 +14,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..scale import ScaleEstimate
+from .contacts import ABOVE_SOLE
 
-FOOT_JOINTS = (7, 8, 10, 11)
-ABOVE_SOLE_M = np.array([0.07, 0.07, 0.02, 0.02])   # ankle and toe joints above the sole
+FOOT_JOINTS = tuple(ABOVE_SOLE)
+ABOVE_SOLE_M = np.array([ABOVE_SOLE[j] for j in FOOT_JOINTS])
 
 
 def _lowest_sole(foot_world_rot: np.ndarray):
