@@ -186,6 +186,22 @@ def _cmd_models(args) -> int:
     return 0
 
 
+def _cmd_models_check(args) -> int:
+    from .models.checkpoint import check_checkpoint
+
+    report = check_checkpoint(args.file, args.model)
+    if args.json:
+        print(json.dumps({"ok": report.ok, "matched": report.matched, "missing": report.missing,
+                          "unexpected": report.unexpected, "ignored": report.ignored,
+                          "mismatched": [{"name": n, "file": list(a), "module": list(b)}
+                                         for n, a, b in report.mismatched]}, indent=2))
+    else:
+        print(f"{args.file} as {args.model}:")
+        print(report.format())
+        print("OK: loads exactly as the official code loads it" if report.ok else "NOT OK: see the keys above")
+    return 0 if report.ok else 1
+
+
 def _cmd_doctor(args) -> int:
     import platform
 
@@ -302,11 +318,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_synth_cli(sub)
 
-    p = sub.add_parser("models", help="list the model files each backend needs and whether they are present")
+    p = sub.add_parser("models", help="list the model files each backend needs; `models check` compares a checkpoint")
     p.add_argument("--models", help="models folder (default: $TRAM_MODELS_DIR or ~/.cache/tram/models)")
     p.add_argument("--no-verify", action="store_true", help="skip checksums")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_models)
+    models_sub = p.add_subparsers(dest="models_command", metavar="SUBCOMMAND")
+    check = models_sub.add_parser("check", help="compare a checkpoint file's keys and shapes with our modules")
+    check.add_argument("file")
+    check.add_argument("--model", required=True, help="vimo, droid or zoedepth")
+    check.add_argument("--json", action="store_true")
+    check.set_defaults(func=_cmd_models_check)
 
     p = sub.add_parser("doctor", help="report the installed packages, devices and model files")
     p.add_argument("--models", help="models folder")
