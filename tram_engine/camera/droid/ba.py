@@ -1,0 +1,120 @@
+"""Dense bundle adjustment over keyframe poses and per-pixel inverse depths (DROID's solver in torch).
+
+Each edge (i, j) asks that every pixel of keyframe i, reprojected into keyframe j with its inverse
+depth, lands on the target coordinates the update operator predicted, weighted per pixel and axis.
+Gauss-Newton: the inverse depths only couple to the poses of their own source keyframe's edges, so
+their block is diagonal and is eliminated by the Schur complement; the reduced pose system is
+damped as DROID damps it (diagonal += ep + lm * diagonal) and solved by Cholesky. Depth damping is
+0.2 * eta + 1e-7 with eta from the network. Poses outside [t0, t1) stay fixed.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from . import lie
+from .projective import reproject
+
+WEIGHT_SCALE = 1e-3      # DROID's kernel scales the network confidences by this
+MIN_DISP = 1e-3          # disparity clamp after every step
+DEPTH_DAMPING = 0.2
+DEPTH_EPS = 1e-7
+
+
+def _normal_equations(poses, disps, K, targets, weights, ii, jj):
+    coords, valid, Ji, Jj, Jz = reproject(poses, disps, K, ii, jj, jacobians=True)
+    r = targets - coords
+    w = WEIGHT_SCALE * weights * valid[..., None].to(weights.dtype)
+    E = len(ii)
+    wJi = w[..., None] * Ji
+    wJj = w[..., None] * Jj
+    flat = (E, -1, 2)
+    Ji_f, Jj_f = Ji.reshape(flat + (6,)), Jj.reshape(flat + (6,))
+    wJi_f, wJj_f = wJi.reshape(flat + (6,)), wJj.reshape(flat + (6,))
+    r_f = r.reshape(flat)
+    blocks = {
+        "ii": torch.einsum("epka,epkb->eab", wJi_f, Ji_f),
+        "ij": torch.einsum("epka,epkb->eab", wJi_f, Jj_f),
+        "jj": torch.einsum("epka,epkb->eab", wJj_f, Jj_f),
+    }
+    vi = torch.einsum("epka,epk->ea", wJi_f, r_f)
+    vj = torch.einsum("epka,epk->ea", wJj_f, r_f)
+    Jz_f = Jz.reshape(flat)
+    # pose-depth coupling per pixel: (E, hw, 12) for [pose i | pose j]
+    G = torch.cat([torch.einsum("epka,epk->epa", wJi_f, Jz_f), torch.einsum("epka,epk->epa", wJj_f, Jz_f)], -1)
+    wJz = w.reshape(flat) * Jz_f
+    Cz = (wJz * Jz_f).sum(-1)          # (E, hw)
+    wz = (wJz * r_f).sum(-1)
+    return blocks, vi, vj, G, Cz, wz, r, w
+
+
+def bundle_adjust(poses: torch.Tensor, disps: torch.Tensor, K: torch.Tensor, targets: torch.Tensor,
+                  weights: torch.Tensor, eta: torch.Tensor | None, ii: torch.Tensor, jj: torch.Tensor,
+                  t0: int = 1, t1: int | None = None, iters: int = 2, lm: float = 1e-4, ep: float = 0.1,
+                  motion_only: bool = False):
+    """Gauss-Newton steps in place on `poses` (N, 7) and `disps` (N, h, w); returns them.
+
+    K (N, 4) at the disparity resolution; targets (E, h, w, 2) coordinates in frame jj of the pixels
+    of frame ii; weights (E, h, w, 2) >= 0; eta (N, h, w) depth damping of each source keyframe.
+    `motion_only` keeps the depths and solves for the poses alone (DROID's trajectory filler)."""
+    N, h, w = disps.shape
+    t1 = N if t1 is None else t1
+    n = t1 - t0
+    if n <= 0:
+        return poses, disps
+    if eta is None:
+        eta = torch.zeros_like(disps)
+    dev, dt = poses.device, poses.dtype
+    var_i, var_j = ii - t0, jj - t0
+    free_i = (var_i >= 0) & (var_i < n)
+    free_j = (var_j >= 0) & (var_j < n)
+    sources = torch.unique(ii)
+    for _ in range(iters):
+        blocks, vi, vj, G, Cz, wz, _, _ = _normal_equations(poses, disps, K, targets, weights, ii, jj)
+        S = torch.zeros(n + 1, n + 1, 6, 6, dtype=torch.float64, device=dev)
+        y = torch.zeros(n + 1, 6, dtype=torch.float64, device=dev)
+        # fixed poses go to the spare slot n, which is dropped before solving
+        a = torch.where(free_i, var_i, n)
+        b = torch.where(free_j, var_j, n)
+        S.index_put_((a, a), blocks["ii"].double(), accumulate=True)
+        S.index_put_((a, b), blocks["ij"].double(), accumulate=True)
+        S.index_put_((b, a), blocks["ij"].transpose(1, 2).double(), accumulate=True)
+        S.index_put_((b, b), blocks["jj"].double(), accumulate=True)
+        y.index_add_(0, a, vi.double())
+        y.index_add_(0, b, vj.double())
+        C = torch.zeros(N, h * w, dtype=dt, device=dev).index_add_(0, ii, Cz)
+        wzk = torch.zeros(N, h * w, dtype=dt, device=dev).index_add_(0, ii, wz)
+        Q = 1.0 / (C + DEPTH_DAMPING * eta.reshape(N, -1) + DEPTH_EPS)
+        S = S.permute(0, 2, 1, 3).reshape(6 * (n + 1), 6 * (n + 1))
+        y = y.reshape(-1)
+        idx = torch.stack([a, b], 1)                       # (E, 2) pose slots of [i | j]
+        if not motion_only:
+            for k in sources.tolist():
+                edges = torch.nonzero(ii == k).squeeze(1)
+                Gk = G[edges].permute(0, 2, 1).reshape(-1, h * w)          # (m*12, hw)
+                GQ = Gk * Q[k]
+                slots = (idx[edges][:, :, None] * 6 + torch.arange(6, device=dev)).reshape(-1)
+                S.index_put_((slots[:, None], slots[None, :]), -(GQ @ Gk.T).double(), accumulate=True)
+                y.index_put_((slots,), -(GQ @ wzk[k]).double(), accumulate=True)
+        dx = _damped_solve(S[: 6 * n, : 6 * n], y[: 6 * n], lm, ep)
+        dx_full = torch.cat([dx.to(dt).reshape(n, 6), torch.zeros(1, 6, dtype=dt, device=dev)])
+        if not motion_only:
+            # back-substitution: dz = Q (wz - G^T dx), summed over the source's edges
+            Gdx = (G * dx_full[idx].reshape(len(ii), 1, 12)).sum(-1)
+            rhs = wzk - torch.zeros_like(wzk).index_add_(0, ii, Gdx)
+            dz = (Q * rhs).reshape(N, h, w)
+            upd = torch.zeros(N, dtype=torch.bool, device=dev)
+            upd[sources] = True
+            disps = torch.where(upd[:, None, None], (disps + dz).clamp(min=MIN_DISP), disps)
+        poses = poses.clone()
+        poses[t0:t1] = lie.normalize(lie.retract(poses[t0:t1], dx_full[:n]))
+    return poses, disps
+
+
+def _damped_solve(S: torch.Tensor, y: torch.Tensor, lm: float, ep: float) -> torch.Tensor:
+    A = S + torch.diag(ep + lm * torch.diagonal(S))
+    L, info = torch.linalg.cholesky_ex(A)
+    if int(info) != 0:
+        return torch.linalg.lstsq(A, y[:, None]).solution[:, 0]
+    return torch.cholesky_solve(y[:, None], L)[:, 0]
+
