@@ -137,13 +137,18 @@ def check_checkpoint(path: str | Path, model: str) -> KeyReport:
     return check_state_dict(spec, read_checkpoint(path))
 
 
-def load_into(module: torch.nn.Module, spec: CheckpointSpec, obj: object, source: str = "checkpoint") -> KeyReport:
-    """Load as the official loader would, but refuse (naming every key) where it would not match exactly."""
+def load_into(module: torch.nn.Module, spec: CheckpointSpec, obj: object, source: str = "checkpoint",
+              assign: bool = False) -> KeyReport:
+    """Load as the official loader would, but refuse (naming every key) where it would not match exactly.
+
+    With `assign` the file's tensors become the parameters (for a module built on the meta device,
+    so a large model is never allocated twice).
+    """
     state = spec.prepare(obj)
     report = compare_keys(module_shapes(module), state, spec.ignored_prefixes)
     if not report.ok:
         raise CheckpointError(f"{source}: does not match the {spec.name} modules\n{report.format()}")
-    module.load_state_dict({k: v for k, v in state.items() if k not in report.ignored}, strict=False)
+    module.load_state_dict({k: v for k, v in state.items() if k not in report.ignored}, strict=True, assign=assign)
     return report
 
 
