@@ -93,11 +93,16 @@ def limb_child(joint: str, mapped) -> str | None:
 
 
 def rest_alignment(src_pos: dict, tgt_pos: dict) -> dict:
-    """{joint: D_j}: rotations taking the target's rest limbs onto the source's (world space)."""
+    """{joint: D_j}: rotations taking the target's rest limbs onto the source's (world space).
+    A limb that has no length on either rig (CMU's LowerBack starts at the hips) is skipped for
+    the next mapped joint down the chain."""
     common = [j for j in JOINTS if j in src_pos and j in tgt_pos]
     D = {}
     for joint in common:
         child = limb_child(joint, common)
+        while child is not None and min(np.linalg.norm(src_pos[child] - src_pos[joint]),
+                                        np.linalg.norm(tgt_pos[child] - tgt_pos[joint])) < 1e-6:
+            child = limb_child(child, common)
         if child is None:
             p = PARENTS[JOINTS.index(joint)]
             while p >= 0 and JOINTS[p] not in D:
