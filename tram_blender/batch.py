@@ -32,6 +32,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--smpl", help="SMPL model file: exact joints for TRAM folders and a skinned mesh")
     p.add_argument("--engine-python", help="Python with tram_engine, to reconstruct video inputs")
     p.add_argument("--frame-offset", type=int, default=1, help="scene frame of the video's first frame")
+    from .retarget.batch_steps import add_arguments
+
+    add_arguments(p)
     return p
 
 
@@ -105,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     import bpy
 
+    from .retarget import batch_steps
     from .scene.build import BuildOptions, build_take, take_name
     from .scene.export import bvh_paths, export_bvh, export_fbx
     from .settings import get_settings
@@ -112,8 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     settings = get_settings(None)
     several = len(args.inputs) > 1
     try:
-        for template, suffix in ((args.out, ".blend"), (args.fbx, ".fbx"), (args.bvh, ".bvh")):
+        for template, suffix in ((args.out, ".blend"), (args.fbx, ".fbx"), (args.bvh, ".bvh"),
+                                 (args.unreal, ".fbx"), (args.unity, ".fbx"), (args.gltf, ".glb")):
             _output_path(template, "take", several, suffix)
+        batch_steps.check_arguments(args)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -125,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             options = BuildOptions(frame_offset=args.frame_offset, smpl_model_path=args.smpl or settings.smpl_model)
             built = build_take(bpy.context, result, options)
             take = take_name(result, options)
+            characters = batch_steps.apply(bpy.context, built, result, args, args.frame_offset)
             written = []
             blend = _output_path(args.out, take, several, ".blend")
             Path(blend).parent.mkdir(parents=True, exist_ok=True)
@@ -137,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
             if bvh:
                 for arm, target in zip(built.armatures, bvh_paths(bvh, built.armatures)):
                     written.append(export_bvh(bpy.context, arm, target))
+            written += batch_steps.engine_exports(
+                bpy.context, built, characters, args,
+                lambda template, suffix: _output_path(template, take, several, suffix))
             print(f"ok    {path} -> {', '.join(written)}", flush=True)
         except KeyboardInterrupt:
             print(f"FAIL  {path}: cancelled", flush=True)
