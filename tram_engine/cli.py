@@ -134,7 +134,8 @@ def _cmd_reconstruct(args) -> int:
         raise ValueError(f"{output}: the output must end in .npz (result file) or .blend (Blender scene)")
     reporter = _reporter(args)
     options = ReconstructOptions(backend=args.backend, start=args.start, end=args.end or None, focal=args.focal,
-                                 height=args.height, device=args.device, models=args.models, cache_dir=args.cache)
+                                 height=args.height, device=args.device, precision=args.precision, models=args.models,
+                                 cache_dir=args.cache)
     try:
         result = reconstruct(args.video, output, options, reporter=reporter)
     except NoPersonError as exc:
@@ -285,7 +286,11 @@ def build_parser() -> argparse.ArgumentParser:
     group.add_argument("--focal", type=float, help="focal length in pixels (principal point at the centre)")
     p.add_argument("--masks", help="folder of person masks: one 8-bit PNG per frame, non-zero = person")
     p.add_argument("--depth", help="folder of metric depth per frame (16-bit PNG mm, or .npy metres): metric scale")
-    p.add_argument("--backend", default="lite", choices=("lite",))
+    p.add_argument("--backend", default="lite", choices=("lite", "paper"),
+                   help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's VIMO body "
+                        "(needs vimo_checkpoint.pth.tar in the models folder)")
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
+                   help="paper backend: precision of the ViT backbone (bf16 on CPU, fp16/bf16 on CUDA)")
     p.add_argument("--fps", type=float, help="frame rate of a frame folder (timestamps = index / fps)")
     p.add_argument("--pattern", help="glob for frame files in a folder, e.g. '*.color.jpg'")
     p.add_argument("--start", type=int, default=0)
@@ -296,7 +301,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reconstruct", help="video -> metric camera and body animation (.npz result or .blend)")
     p.add_argument("video")
     p.add_argument("-o", "--output", required=True, help="shot.npz (result file) or shot.blend (also writes shot.npz)")
-    p.add_argument("--backend", default="lite", choices=("lite",))
+    p.add_argument("--backend", default="lite", choices=("lite", "paper"),
+                   help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's VIMO body "
+                        "(needs vimo_checkpoint.pth.tar in the models folder)")
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
+                   help="paper backend: precision of the ViT backbone (bf16 on CPU, fp16/bf16 on CUDA)")
     p.add_argument("--start", type=int, default=0, help="first video frame (0-based)")
     p.add_argument("--end", type=int, default=0, help="end frame, exclusive; 0 = to the end")
     p.add_argument("--focal", type=float, help="focal length in pixels, when known")

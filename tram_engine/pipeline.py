@@ -33,6 +33,9 @@ from .world.contacts import floor_from_feet, smooth_root_and_plant
 from .world.people_scale import scale_from_people
 
 
+BACKENDS = ("lite", "paper")
+
+
 class NoPersonError(ValueError):
     pass
 
@@ -45,6 +48,7 @@ class ReconstructOptions:
     focal: float | None = None
     height: float | None = None
     device: str = "auto"
+    precision: str = "fp32"          # paper body backbone: fp32, bf16 or fp16 (autocast)
     models: str | None = None
     cache_dir: str | None = None
     min_detected_fraction: float = 0.2
@@ -76,7 +80,7 @@ class _Stage:
         (self.dir / "DONE").write_text("ok\n")
 
 
-def _video_fingerprint(path: Path) -> dict:
+def _file_fingerprint(path: Path) -> dict:
     st = path.stat()
     return {"path": str(path.resolve()), "size": st.st_size, "mtime": int(st.st_mtime)}
 
@@ -85,8 +89,9 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
                 reporter=None) -> Result:
     options = options or ReconstructOptions()
     reporter = reporter or NullReporter()
-    if options.backend != "lite":
-        raise ValueError(f"backend {options.backend!r} is not available yet (available: lite)")
+    if options.backend not in BACKENDS:
+        raise ValueError(f"backend {options.backend!r} is not known (available: {', '.join(BACKENDS)})")
+    paper_files = _paper_files(options) if options.backend == "paper" else {}
     video = Path(video)
     source = open_frames(video)
     start = options.start
@@ -97,7 +102,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     result_path = output if output.suffix == ".npz" else output.with_suffix(".npz")
     cache = Path(options.cache_dir) if options.cache_dir else result_path.parent / f"{result_path.stem}.tram-cache"
     cache.mkdir(parents=True, exist_ok=True)
-    fingerprint = _video_fingerprint(video)
+    fingerprint = _file_fingerprint(video)
     W, H = source.width, source.height
     total = end - start
 
@@ -131,13 +136,18 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         _save_camera(camera, folder / "camera.npz")
         camera_stage.finish()
 
-    body_stage = _Stage(cache, "body", _key(people_stage.dir.name, camera_stage.dir.name, options.height))
+    body_key = (options.height,) if options.backend == "lite" else (
+        "vimo", _file_fingerprint(paper_files["vimo"]), str(paper_files.get("smpl")), options.precision)
+    body_stage = _Stage(cache, "body", _key(people_stage.dir.name, camera_stage.dir.name, *body_key))
     if body_stage.done:
         body = _load_body(body_stage.dir / "body.npz")
     else:
         folder = body_stage.begin()
-        reporter.progress("body", 0, 1, "fitting the skeleton")
-        body = fit_body(people, camera.intrinsics, height_m=options.height)
+        if options.backend == "lite":
+            reporter.progress("body", 0, 1, "fitting the skeleton")
+            body = fit_body(people, camera.intrinsics, height_m=options.height)
+        else:
+            body = _vimo_body(source, start, end, people, camera, paper_files, options, reporter)
         _save_body(body, folder / "body.npz")
         body_stage.finish()
         reporter.progress("body", 1, 1, "done")
@@ -168,8 +178,11 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
             if slide and floor and abs(np.log(slide / floor)) > np.log(1.3):
                 warnings.append(f"scale from the floor ({floor:.3g}) and from planted feet ({slide:.3g}) disagree "
                                 "by more than 30%")
+    body_model = "skeleton" if body.betas is None else "smpl"
+    warnings += list(body.warnings)
     person = compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam, body.rest_joints,
-                            R[rows], C[rows], confidence=body.confidence, body_model="skeleton", name="person_0")
+                            R[rows], C[rows], betas=body.betas, confidence=body.confidence, body_model=body_model,
+                            name="person_0")
     if camera.static or not camera.gravity_aligned:
         # No floor from the scene: the floor is where the person's feet go.
         plane = floor_from_feet(person.joints_world)
@@ -178,8 +191,8 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
             R = np.einsum("ij,fjk->fik", tilt, R)
             C = C @ tilt.T
             person = compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam,
-                                    body.rest_joints, R[rows], C[rows], confidence=body.confidence,
-                                    body_model="skeleton", name="person_0")
+                                    body.rest_joints, R[rows], C[rows], betas=body.betas,
+                                    confidence=body.confidence, body_model=body_model, name="person_0")
             warnings = [w for w in warnings if "camera is assumed level" not in w]
             warnings.append("gravity and floor taken from the person's feet (no floor in the scene)")
         elif camera.static:
@@ -193,7 +206,7 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
                            focal_source=camera.focal_source),
         people=[person], take=video.stem, engine_version=__version__,
         backends={"video": "opencv", "people": "lite:blazepose-full", "camera": "lite:colmap",
-                  "scale": "lite:people", "body": "lite:skeleton-fit", "world": "lite"},
+                  "scale": "lite:people", "body": body.backend, "world": "lite"},
         settings={k: v for k, v in asdict(options).items() if v is not None},
         warnings=warnings,
         extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info)},
@@ -231,14 +244,42 @@ def _load_camera(path: Path) -> CameraEstimate:
 
 
 def _save_body(body: BodyTrack, path: Path) -> None:
+    extra = {} if body.betas is None else {"betas": body.betas}
+    meta = {"backend": body.backend, "warnings": body.warnings}
     np.savez(path, track_id=body.track_id, frames=body.frames, rotmats_cam=body.rotmats_cam,
-             transl_cam=body.transl_cam, rest_joints=body.rest_joints, confidence=body.confidence)
+             transl_cam=body.transl_cam, rest_joints=body.rest_joints, confidence=body.confidence,
+             meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **extra)
+
+
+def _paper_files(options: ReconstructOptions) -> dict:
+    """The paper backend's model files; a clear error naming what is missing and where it goes."""
+    from .models import default_models_dir
+
+    root = Path(options.models) if options.models else default_models_dir()
+    files = {"vimo": root / "vimo_checkpoint.pth.tar", "smpl": root / "smpl" / "SMPL_NEUTRAL.pkl"}
+    if not files["vimo"].is_file():
+        raise ValueError(f"--backend paper needs VIMO's checkpoint at {files['vimo']} (TRAM release "
+                         "data/pretrain/vimo_checkpoint.pth.tar); `tram models` lists every file")
+    if not files["smpl"].is_file():
+        files["smpl"] = None      # the checkpoint's own SMPL buffers are used
+    return files
+
+
+def _vimo_body(source, start, end, people, camera, files, options, reporter):
+    from .body.paper import estimate_body, load_models, resolve_device
+
+    reporter.progress("body", 0, int(people.detected.sum()), "loading VIMO")
+    model, smpl = load_models(files["vimo"], files["smpl"], resolve_device(options.device))
+    return estimate_body(source.frames(start, end), people, camera.intrinsics, model, smpl,
+                         precision=options.precision, reporter=reporter)
 
 
 def _load_body(path: Path) -> BodyTrack:
     with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(z["meta"].tobytes()) if "meta" in z.files else {}
         return BodyTrack(int(z["track_id"]), z["frames"], z["rotmats_cam"], z["transl_cam"], z["rest_joints"],
-                         z["confidence"])
+                         z["confidence"], betas=z["betas"] if "betas" in z.files else None,
+                         backend=meta.get("backend", "lite:skeleton-fit"), warnings=meta.get("warnings", []))
 
 
 def build_blend(result_path: Path, blend_path: Path, python: str | None = None) -> None:

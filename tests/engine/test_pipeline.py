@@ -77,6 +77,44 @@ def test_rerun_resumes_from_the_stage_caches(tennis_run):
     assert names == ["body", "body", "camera", "people"]
 
 
+def test_paper_body_backend_reuses_the_other_stages(tennis_run, tmp_path):
+    """`--backend paper` with a tiny VIMO checkpoint (our key layout, random weights) and a test SMPL file."""
+    import dataclasses
+    import shutil
+
+    import torch
+
+    from helpers.synthetic import synthetic_smpl_arrays, write_smpl_pkl
+    from tram_engine.body.vimo import TINY, VIMO
+    from tram_engine.pipeline import ReconstructOptions, reconstruct
+
+    video, out, _, _ = tennis_run
+    cache = tmp_path / "cache"
+    shutil.copytree(out.parent / "tennis.tram-cache", cache)
+    before = {p.name: p.stat().st_mtime for p in cache.iterdir()}
+    models = tmp_path / "models"
+    with pytest.raises(ValueError, match="vimo_checkpoint.pth.tar"):
+        reconstruct(video, tmp_path / "shot.npz", ReconstructOptions(backend="paper", models=str(models),
+                                                                      cache_dir=str(cache)))
+    (models / "smpl").mkdir(parents=True)
+    torch.manual_seed(0)
+    torch.save({"model": VIMO(TINY).state_dict(), "tram_config": dataclasses.asdict(TINY)},
+               models / "vimo_checkpoint.pth.tar")
+    write_smpl_pkl(models / "smpl" / "SMPL_NEUTRAL.pkl", synthetic_smpl_arrays(np.random.default_rng(0)))
+    result = reconstruct(video, tmp_path / "shot.npz",
+                         ReconstructOptions(backend="paper", models=str(models), cache_dir=str(cache)))
+    person = result.people[0]
+    assert result.backends["body"] == "paper:vimo" and person.body_model == "smpl"
+    lite = load_result(out.with_suffix(".npz")).people[0]
+    np.testing.assert_array_equal(person.frames, lite.frames)     # same people stage, every detected frame
+    assert np.ptp(person.betas, axis=0).max() > 0                  # per-frame shape from the network
+    assert check_consistency(person) < 1e-4
+    after = {p.name: p.stat().st_mtime for p in cache.iterdir()}
+    added = set(after) - set(before)
+    assert len(added) == 1 and added.pop().startswith("body")     # only the body stage ran
+    assert all(after[name] == stamp for name, stamp in before.items())
+
+
 def _texture_video(path: Path, frames=20):
     rng = np.random.default_rng(0)
     base = cv2.resize(rng.uniform(0, 255, (30, 40)).astype(np.uint8), (640, 480), interpolation=cv2.INTER_CUBIC)

@@ -7,7 +7,7 @@ perspective fit of the posed metric skeleton to the 2D landmarks with the camera
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -34,6 +34,9 @@ class BodyTrack:
     transl_cam: np.ndarray      # (M,3) SMPL transl in the camera frame
     rest_joints: np.ndarray     # (24,3) SMPL canonical
     confidence: np.ndarray      # (M,)
+    betas: np.ndarray | None = None     # (M,10) where an SMPL body model predicted them
+    backend: str = "lite:skeleton-fit"
+    warnings: list = field(default_factory=list)
 
     def joints_cam(self) -> np.ndarray:
         return forward_kinematics(self.rest_joints, self.rotmats_cam, self.transl_cam)[0]

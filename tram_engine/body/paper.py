@@ -8,7 +8,6 @@ with their last crop instead (and say so in the warnings), so short detections a
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,12 +21,6 @@ from .smpl_torch import SMPLLayer
 from .vimo import VimoConfig, load_vimo
 from .vimo.crops import bbox_features, box_centre_scale, camera_translation, crop
 from .vimo.windows import SEQ_LEN, run_cached
-
-
-@dataclass
-class VimoBody(BodyTrack):
-    betas: np.ndarray = field(default_factory=lambda: np.zeros((0, 10)))   # (M,10) per frame, as VIMO predicts
-    warnings: list = field(default_factory=list)
 
 
 def resolve_device(device: str) -> torch.device:
@@ -71,7 +64,7 @@ def _crops(frames: Iterator, rows: np.ndarray, centres: np.ndarray, scales: np.n
 
 
 def estimate_body(frames: Iterator, people, intrinsics: np.ndarray, model, smpl: SMPLLayer,
-                  precision: str = "fp32", reporter=None) -> VimoBody:
+                  precision: str = "fp32", reporter=None) -> BodyTrack:
     """frames: iterator of (video frame index, BGR image) covering the people track's frames in order."""
     device = next(model.parameters()).device
     det = np.flatnonzero(people.detected)
@@ -110,5 +103,5 @@ def estimate_body(frames: Iterator, people, intrinsics: np.ndarray, model, smpl:
     mean_betas = betas.mean(0, keepdim=True)
     rest = smpl.rest_joints(mean_betas.to(smpl.v_template))[0].double().cpu().numpy()
     vis = people.landmarks[det][:, :, 2].mean(axis=1) if people.landmarks.size else np.ones(len(det))
-    return VimoBody(people.track_id, frames_abs, rotmat.double().numpy(), transl.double().numpy(), rest,
-                    np.clip(vis, 0, 1), betas=betas.double().numpy(), warnings=warnings)
+    return BodyTrack(people.track_id, frames_abs, rotmat.double().numpy(), transl.double().numpy(), rest,
+                     np.clip(vis, 0, 1), betas=betas.double().numpy(), backend="paper:vimo", warnings=warnings)
