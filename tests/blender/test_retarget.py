@@ -130,3 +130,31 @@ def test_retarget_operator(take, rng):
     assert target.animation_data.action.name == f"take_{target.name}"
     with pytest.raises(RuntimeError, match="same armature"):
         bpy.ops.tram.retarget(source=target.name)
+
+
+class _Layout:
+    """Stands in for a UI layout (draw() never runs headless): records operator ids."""
+
+    def __init__(self, calls):
+        self.calls = calls
+
+    def operator(self, idname, **kwargs):
+        self.calls.append(idname)
+        return type("Props", (), {})()
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: self
+
+
+def test_motion_panel_offers_registered_operators(take, rng):
+    from tram_blender.ui.motion import draw_motion_panel
+
+    target = build_rig("Character", MIXAMO_NAMES, a_pose_joints(), rng)
+    bpy.context.view_layer.objects.active = target
+    bpy.ops.tram.bone_map_detect()
+    calls = []
+    draw_motion_panel(_Layout(calls), bpy.context)
+    assert {"tram.bone_map_detect", "tram.retarget", "tram.cleanup", "tram.export_motion"} <= set(calls)
+    for idname in calls:
+        group, name = idname.split(".")
+        assert hasattr(bpy.types, f"{group.upper()}_OT_{name}"), idname     # registered, not just spelled
