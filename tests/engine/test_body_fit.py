@@ -9,7 +9,7 @@ from tram_engine.body.lite import root_translation, smooth_rotations
 from tram_engine.body.skeleton_fit import fit_skeleton, stature
 from tram_engine.geometry import rx
 from tram_engine.skeleton import forward_kinematics, template_rest_joints
-from tram_engine.world.contacts import floor_from_feet, foot_contacts, sole_heights
+from tram_engine.world.contacts import floor_from_feet, foot_contacts, smooth_root_and_plant, sole_heights
 from tram_engine.world.people_scale import scale_from_people
 
 
@@ -117,3 +117,43 @@ def test_contacts_need_low_and_slow_feet():
     c = foot_contacts(lifted, frames, fps=30.0)
     assert not c[:, 0].any() and c[:, 1].all()
     np.testing.assert_allclose(sole_heights(still)[:, 0], 0.0, atol=1e-9)
+
+
+def _standing_person(n, rng, depth_jitter_m, lift):
+    """A person standing still (camera frame = world frame), the body pushed along the viewing ray by
+    depth noise that wanders over a few frames, as a monocular fit does, and lifted by `lift` (M,) metres."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from tram_engine.world import compose_person
+
+    rest = template_rest_joints()
+    R = np.broadcast_to(np.eye(3), (n, 24, 3, 3)).copy()
+    R[:, 0] = rx(np.pi / 2)
+    base, _ = forward_kinematics(rest, R[:1])
+    ray = np.array([0.0, 0.94, -0.34])          # a camera 1 m above the pelvis, 3 m away, looking down
+    noise = gaussian_filter1d(rng.normal(size=n), 2.0)
+    transl = (depth_jitter_m * noise / noise.std())[:, None] * ray + np.column_stack([np.zeros((n, 2)), lift])
+    transl[:, 2] -= sole_heights(base).min()
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    return compose_person(0, np.arange(n), R, transl, rest, eye, np.zeros((n, 3)))
+
+
+def test_a_jittering_planted_stance_is_put_on_the_floor(rng):
+    # 12 cm of depth noise: the feet move 0.8 m/s frame to frame (as on the tennis clip), and frame-to-frame
+    # speeds find both feet planted on only 64% of the frames; over 1/3 s the noise averages out.
+    person = _standing_person(90, rng, 0.12, np.full(90, 0.06))
+    smooth_root_and_plant(person, fps=30.0)
+    lower = sole_heights(person.joints_world).min(axis=1)
+    assert np.mean(np.abs(lower) < 0.05) >= 0.97
+    assert person.contacts.all(axis=1).mean() >= 0.8
+
+
+def test_a_jump_stays_in_the_air(rng):
+    t = np.arange(90) / 30.0
+    lift = np.clip(0.3 - 4.9 * (t - 1.5) ** 2, 0, None)   # 0.5 s in the air, 30 cm high at the top
+    person = _standing_person(90, rng, 0.005, lift)
+    smooth_root_and_plant(person, fps=30.0)
+    lower = sole_heights(person.joints_world).min(axis=1)
+    assert lower[45] > 0.2           # root smoothing (TRAM's sigma 3) takes a few cm off the top
+    assert np.abs(lower[:25]).max() < 0.03 and np.abs(lower[-25:]).max() < 0.03
+    assert not person.contacts[40:50].any()

@@ -10,6 +10,7 @@ from ..skeleton import forward_kinematics, frame_runs
 
 CONTACT_HEIGHT_M = 0.05
 CONTACT_SPEED_MPS = 0.6
+SPEED_WINDOW_S = 1.0 / 3.0   # foot speed is measured over this span
 SNAP_LIMIT_M = 0.10          # a slow lowest foot this close to the floor is standing on it
 ROOT_SIGMA_FRAMES = 3.0      # TRAM's world-root smoothing
 SIDES = ((7, 10), (8, 11))   # (ankle, toe) for left and right
@@ -31,17 +32,26 @@ def foot_contacts(joints_world: np.ndarray, frames: np.ndarray, fps: float) -> n
 
 
 def foot_speeds(joints_world: np.ndarray, frames: np.ndarray, fps: float) -> np.ndarray:
-    """(M,2) horizontal speed of each foot (the faster of its ankle and toe joints), m/s."""
+    """(M,2) speed of each foot (the faster of its ankle and toe joints), m/s, in 3D: a planted foot
+    does not move at all, and a foot rising in a jump is not planted.
+
+    Measured as the displacement across a window of SPEED_WINDOW_S, not frame to frame: a monocular
+    body's depth jitters by centimetres per frame (on the tennis clip a planted foot shows 0.4-1.7 m/s
+    frame to frame), which averages out over the window, while a swinging foot keeps moving through it.
+    """
+    half = max(1, int(round(0.5 * SPEED_WINDOW_S * fps)))
     speed = np.zeros((len(frames), 2))
     for s, (ankle, toe) in enumerate(SIDES):
         for joint in (ankle, toe):
-            p = joints_world[:, joint, :2]
+            p = joints_world[:, joint]
             v = np.zeros(len(p))
             for run in frame_runs(frames):
-                seg = p[run]
-                if len(seg) > 1:
-                    d = np.linalg.norm(np.diff(seg, axis=0), axis=1) * fps
-                    v[run] = np.concatenate([[d[0]], 0.5 * (d[1:] + d[:-1]), [d[-1]]]) if len(d) > 1 else d[0]
+                seg, n = p[run], run.stop - run.start
+                if n < 2:
+                    continue
+                i = np.arange(n)
+                a, b = np.maximum(i - half, 0), np.minimum(i + half, n - 1)
+                v[run] = np.linalg.norm(seg[b] - seg[a], axis=1) * fps / (b - a)
             speed[:, s] = np.maximum(speed[:, s], v)
     return speed
 
