@@ -58,12 +58,48 @@ def test_mixamo_limbs_follow_the_take_within_two_degrees(take, rng):
             worst = max(worst, np.degrees(np.arccos(np.clip(cos, -1, 1))))
         src_root.append(s["pelvis"])
         tgt_root.append(t["pelvis"])
+    print(f"Mixamo A-pose rig: worst limb direction error {worst:.4f} deg over {len(pairs)} limbs x 30 frames")
     assert worst < 2.0, f"worst limb direction error {worst:.3f} deg"
     # Root: the source's motion scaled by the leg-length ratio, placed on the target's spot.
     src_root, tgt_root = np.array(src_root), np.array(tgt_root)
     assert 1.05 < scale < 1.3
     np.testing.assert_allclose(tgt_root - tgt_root[0], scale * (src_root - src_root[0]), atol=1e-4)
     np.testing.assert_allclose(tgt_root[:, 2], scale * src_root[:, 2], atol=1e-4)
+
+
+def worst_limb_angle(source, target, frames):
+    src_map, tgt_map = bake.bone_map(source), bake.bone_map(target)
+    pairs = limb_pairs({j: b for j, b in tgt_map.items() if j in src_map})
+    worst = 0.0
+    for frame in frames:
+        bpy.context.scene.frame_set(int(frame))
+        s = dict(zip(tgt_map, heads_world(source, [src_map[j] for j in tgt_map])))
+        t = dict(zip(tgt_map, heads_world(target, list(tgt_map.values()))))
+        for joint, child in pairs:
+            a, b = s[child] - s[joint], t[child] - t[joint]
+            worst = max(worst, np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+    return worst, len(pairs)
+
+
+def test_rigify_metarig(take):
+    import addon_utils
+
+    result, source = take
+    addon_utils.enable("rigify", default_set=True)
+    try:
+        bpy.ops.object.armature_human_metarig_add()
+        metarig = bpy.context.active_object
+        metarig.location = (-1.0, 0.5, 0.0)
+        bpy.ops.tram.retarget(source=source.name)
+        assert metarig.tram_bone_map_preset == "Rigify" and bake.stored_map(metarig)["left_hip"] == "thigh.L"
+        worst, limbs = worst_limb_angle(source, metarig, result.people[0].frames + 1)
+    finally:
+        addon_utils.disable("rigify", default_set=True)
+        for handlers in (bpy.app.handlers.load_post, bpy.app.handlers.depsgraph_update_post):
+            for handler in [h for h in handlers if getattr(h, "__module__", "").startswith("rigify")]:
+                handlers.remove(handler)     # disabling Rigify leaves these behind; they fail on later loads
+    print(f"Rigify metarig: worst limb direction error {worst:.4f} deg over {limbs} limbs")
+    assert limbs >= 15 and worst < 2.0
 
 
 def test_in_place_keeps_the_root_over_the_rig(take, rng):
@@ -130,6 +166,12 @@ def test_retarget_operator(take, rng):
     assert target.animation_data.action.name == f"take_{target.name}"
     with pytest.raises(RuntimeError, match="same armature"):
         bpy.ops.tram.retarget(source=target.name)
+    mapping = bake.stored_map(target)
+    assert bake.constrained_bones(target, mapping) == []
+    c = target.pose.bones["mixamorig:LeftArm"].constraints.new("COPY_ROTATION")
+    assert bake.constrained_bones(target, mapping) == ["mixamorig:LeftArm"]
+    c.mute = True
+    assert bake.constrained_bones(target, mapping) == []
 
 
 class _Layout:

@@ -118,6 +118,11 @@ class TRAM_OT_retarget(bpy.types.Operator):
         except (maps.BoneMapError, ValueError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
+        blocked = bake.constrained_bones(target, bake.stored_map(target))
+        if blocked:
+            self.report({"WARNING"}, f"{target.name}: constraints on {', '.join(blocked[:4])}"
+                                     f"{' ...' if len(blocked) > 4 else ''} override the baked keys; mute them or "
+                                     "bake onto an unconstrained rig (for Rigify: the metarig)")
         self.report({"INFO"}, f"TRAM: baked {source.name} onto {target.name} as '{action.name}' "
                               f"(leg-length scale {scale:.3f})")
         return {"FINISHED"}

@@ -119,6 +119,12 @@ def write_pose_action(obj, name: str, frames, L: np.ndarray, rotate: list, locat
     return writer.action
 
 
+def constrained_bones(obj, mapping: dict) -> list[str]:
+    """Mapped bones with active constraints: those override baked keys (e.g. a generated Rigify
+    rig's DEF- bones follow its controls)."""
+    return [b for b in mapping.values() if any(not c.mute and c.influence > 0 for c in obj.pose.bones[b].constraints)]
+
+
 def take_of(obj) -> str:
     return obj.get(TAKE_PROP) or obj.name
 
