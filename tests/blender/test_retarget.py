@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import bpy
-from helpers.rigs import MIXAMO_NAMES, a_pose_joints, build_rig
+from helpers.rigs import MIXAMO_NAMES, UE4_NAMES, a_pose_joints, build_rig
 from helpers.synthetic import random_result
 from tram_blender.retarget import bake, maps, solve
 from tram_blender.scene.actions import object_fcurves
@@ -100,6 +100,19 @@ def test_rigify_metarig(take):
                 handlers.remove(handler)     # disabling Rigify leaves these behind; they fail on later loads
     print(f"Rigify metarig: worst limb direction error {worst:.4f} deg over {limbs} limbs")
     assert limbs >= 15 and worst < 2.0
+
+
+def test_unreal_mannequin_with_a_root_bone(take, rng):
+    result, source = take
+    target = build_rig("SK_Mannequin", UE4_NAMES, a_pose_joints(1.8, arm_drop_deg=0.0), rng, prefix="",
+                       leaf_ends=False, centimetres=False, root_bone="root")
+    action, _ = bake.retarget(bpy.context, source, target)
+    assert target.tram_bone_map_preset == "UE4 Mannequin"
+    worst, limbs = worst_limb_angle(source, target, result.people[0].frames + 1)
+    print(f"UE4 Mannequin T-pose rig: worst limb direction error {worst:.4f} deg over {limbs} limbs")
+    assert limbs == 19 and worst < 2.0
+    paths = {fc.data_path for fc in object_fcurves(target)}
+    assert 'pose.bones["pelvis"].location' in paths and not any('"root"' in p for p in paths)
 
 
 def test_in_place_keeps_the_root_over_the_rig(take, rng):

@@ -22,6 +22,9 @@ MIXAMO = {
 
 
 MIXAMO_NAMES = [MIXAMO[n] for n in SMPL_JOINT_NAMES]
+UE4_NAMES = ["pelvis", "thigh_l", "thigh_r", "spine_01", "calf_l", "calf_r", "spine_02", "foot_l", "foot_r", "spine_03",
+             "ball_l", "ball_r", "neck_01", "clavicle_l", "clavicle_r", "head", "upperarm_l", "upperarm_r",
+             "lowerarm_l", "lowerarm_r", "hand_l", "hand_r", "middle_01_l", "middle_01_r"]
 
 
 def a_pose_joints(height=1.9, arm_drop_deg=40.0) -> np.ndarray:
@@ -37,10 +40,11 @@ def a_pose_joints(height=1.9, arm_drop_deg=40.0) -> np.ndarray:
 
 
 def build_rig(name, names, joints_yup, rng, prefix="mixamorig:", leaf_ends=True, centimetres=True,
-              location=(0.0, 0.0, 0.0)):
+              location=(0.0, 0.0, 0.0), root_bone=None):
     """An armature (bone names in SMPL joint order) whose bones sit on the given joints but point
     along random axes with random rolls, stored the way Mixamo FBX files arrive: Y-up centimetres
-    under an object turned +90 degrees about X and scaled 0.01."""
+    under an object turned +90 degrees about X and scaled 0.01. root_bone: a bone at the
+    origin above the pelvis, as game rigs have."""
     unit = 100.0 if centimetres else 1.0
     arm = bpy.data.armatures.new(name)
     obj = bpy.data.objects.new(name, arm)
@@ -65,6 +69,10 @@ def build_rig(name, names, joints_yup, rng, prefix="mixamorig:", leaf_ends=True,
     for j, bone_name in enumerate(full):
         if SMPL_PARENTS[j] >= 0:
             arm.edit_bones[bone_name].parent = arm.edit_bones[full[SMPL_PARENTS[j]]]
+    if root_bone:
+        root = arm.edit_bones.new(root_bone)
+        root.head, root.tail = (0.0, 0.0, 0.0), (0.0, 0.3 * unit, 0.0)
+        arm.edit_bones[full[0]].parent = root
     if leaf_ends:
         end = arm.edit_bones.new(prefix + "HeadTop_End")
         end.head = tuple(heads[15] + ([0, 0.15 * unit, 0] if centimetres else [0, 0, 0.15]))
