@@ -207,3 +207,22 @@ def test_body_backend_on_a_track_with_gaps_and_a_short_run(tmp_path):
     np.testing.assert_allclose(body.rest_joints, layer.rest_joints(torch.tensor(body.betas.mean(0))[None].float())[0]
                                .numpy(), atol=1e-5)
     assert np.isfinite(body.transl_cam).all()
+
+
+class _RunsCode:
+    def __reduce__(self):
+        return (print, ("this must never run",))
+
+
+def test_training_checkpoints_load_but_code_in_a_file_never_runs(tmp_path, capsys):
+    state = state_dict_from_manifest("vimo")
+    path = tmp_path / "vimo_checkpoint.pth.tar"
+    # what TRAM's trainer stores next to the model: numpy permutation, metrics, optimizer state
+    torch.save({"model": state, "epoch": 9, "dataperm": np.arange(12), "performance": np.float64(51.3),
+                "optimizer": {"param_groups": [{"lr": 1e-5, "betas": (0.9, 0.999)}]}}, path)
+    assert check_checkpoint(path, "vimo").ok
+    evil = tmp_path / "evil.pth"
+    torch.save({"model": state, "payload": _RunsCode()}, evil)
+    with pytest.raises(CheckpointError, match="evil.pth: not a readable"):
+        check_checkpoint(evil, "vimo")
+    assert "must never run" not in capsys.readouterr().out
