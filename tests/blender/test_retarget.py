@@ -133,7 +133,10 @@ def test_source_keys_untouched_and_one_action_per_take(take, rng):
     before = {fc.data_path + str(fc.array_index): np.array([k.co for k in fc.keyframe_points])
               for fc in object_fcurves(source)}
     target = build_rig("Character", MIXAMO_NAMES, a_pose_joints(), rng)
+    own = bpy.data.actions.new("users_own_walk")      # the rig's own animation, no fake user
+    target.animation_data_create().action = own
     first, _ = bake.retarget(bpy.context, source, target)
+    assert own.use_fake_user
     second, _ = bake.retarget(bpy.context, source, target, name="take_b")
     after = {fc.data_path + str(fc.array_index): np.array([k.co for k in fc.keyframe_points])
              for fc in object_fcurves(source)}

@@ -105,6 +105,9 @@ def write_pose_action(obj, name: str, frames, L: np.ndarray, rotate: list, locat
     """A new action on obj keying rotation_quaternion of bones `rotate` and location of `locate`
     from local matrices L (F,n,4,4); every other pose channel of the rig is reset to rest."""
     quats, locs = solve.channels_from_local(L)
+    previous = obj.animation_data.action if obj.animation_data else None
+    if previous is not None:
+        previous.use_fake_user = True     # unassigned below: keep it through saving
     writer = ActionWriter(obj, name)
     names = [b.name for b in obj.pose.bones]
     for pb in obj.pose.bones:
