@@ -31,8 +31,12 @@ SMPL_FBX = ["m_avg_" + n for n in ("Pelvis", "L_Hip", "R_Hip", "Spine1", "L_Knee
                                    "L_Shoulder", "R_Shoulder", "L_Elbow", "R_Elbow", "L_Wrist", "R_Wrist", "L_Hand",
                                    "R_Hand")]
 
+SMPLX = list(SMPL_JOINT_NAMES[:22]) + ["jaw", "left_eye_smplhf", "right_eye_smplhf"] + [
+    f"{s}_{f}{i}" for s in ("left", "right") for f in ("index", "middle", "pinky", "ring", "thumb") for i in (1, 2, 3)]
+
 
 @pytest.mark.parametrize("names, preset, found", [
+    (SMPLX, "SMPL", 22),
     (MIXAMO, "Mixamo", 24), (CMU, "CMU BVH", 24), (UE4, "UE4 Mannequin", 24), (UE5, "UE5 Manny", 24),
     (RIGIFY, "Rigify", 22), (SMPL_FBX, "SMPL", 24), (list(SMPL_JOINT_NAMES), "SMPL", 24),
     ([n.replace("mixamorig:", "mixamorig1:") for n in MIXAMO], "Mixamo", 24),
