@@ -3,6 +3,8 @@
   blender -b --python <extension>/tram_blender/batch.py -- INPUT ... --out shot.blend [--fbx f] [--bvh f]
   python -m tram_blender.batch INPUT ... --out shot.blend          (PyPI bpy)
 
+Motion options: --foot-lock, --filter 0..1, --floor-snap, --retarget rig.blend|rig.fbx [--bone-map m.json]
+[--in-place], and engine exports --unreal f.fbx, --unity f.fbx, --gltf f.glb (the retargeted rig when given).
 With several inputs, output paths take a {take} placeholder (or name a folder ending in /).
 Prints one line per input and exits non-zero when any input failed.
 """
