@@ -214,3 +214,14 @@ def test_result_file_to_scene_through_disk(clean_scene, rng, tmp_path):
     back = load_result(save_result(result, tmp_path / "r.npz"))
     built = build_take(bpy.context, back, BuildOptions())
     assert max_joint_error(clean_scene, back, built, 1) < 1e-4
+
+
+def test_contact_flags_travel_with_the_armature(clean_scene, rng):
+    from tram_blender.cleanup.bake import stored_contacts
+
+    result = random_result(rng, num_frames=20, num_people=1)
+    person = result.people[0]
+    person.contacts = rng.uniform(size=person.contacts.shape) > 0.5
+    built = build_take(bpy.context, result, BuildOptions(frame_offset=3))
+    scene_frames = np.asarray(person.frames) + 3
+    np.testing.assert_array_equal(stored_contacts(built.armatures[0], scene_frames), person.contacts)
