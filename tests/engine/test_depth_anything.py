@@ -29,7 +29,9 @@ def test_layout_and_published_size():
         "depth_head.scratch.output_conv2.2.weight": (1, 32, 1, 1),
     }
     assert {k: shapes[k] for k in expect} == expect
-    assert "depth_head.scratch.layer1_rn.bias" not in shapes and len(shapes) == 5 + 12 * 14 + 2 + 8 + 6 + 4 + 4 * 10 + 2 + 4
+    assert "depth_head.scratch.layer1_rn.bias" not in shapes
+    # ViT: 5 + 14 per block + final norm; head: projects, resizes, layerN_rn, 4 fusions of 10, outputs
+    assert len(shapes) == 5 + 12 * 14 + 2 + 8 + 6 + 4 + 4 * 10 + 2 + 4
     with torch.device("meta"):
         params = sum(p.numel() for p in DepthAnythingV2Metric().parameters())
     assert round(params / 1e6, 1) == 24.8          # the model card's "24.8M" for V2-Small

@@ -114,11 +114,14 @@ def test_keyframes_only_batched_and_stretched():
     rng = np.random.default_rng(5)
     frames = [rng.integers(0, 256, size=(90, 160, 3), dtype=np.uint8) for _ in range(12)]   # BGR
     backend = ColourDepth()
-    maps = keyframe_depth_maps(backend, frames, [12, 14, 17, 19, 21], size=(64, 48), start=10, batch_size=2)
+    stream = ((10 + i, img) for i, img in enumerate(frames))          # as the video reader yields them
+    maps = keyframe_depth_maps(backend, stream, [12, 14, 17, 19, 21], size=(64, 48), batch_size=2)
     assert backend.batches == [[12, 14], [17, 19], [21]]
     assert sorted(maps) == [12, 14, 17, 19, 21]
     for k, d in maps.items():
         expect = 1.0 + cv2.resize(frames[k - 10], (64, 48), interpolation=cv2.INTER_LINEAR)[..., 2] / 255.0
         np.testing.assert_allclose(d, expect, atol=1e-6)
     with pytest.raises(ValueError, match="batch_size"):
-        keyframe_depth_maps(backend, frames, [10], size=(64, 48), start=10, batch_size=0)
+        keyframe_depth_maps(backend, enumerate(frames), [10], size=(64, 48), batch_size=0)
+    with pytest.raises(ValueError, match=r"keyframes \[30\] are not among"):
+        keyframe_depth_maps(backend, enumerate(frames), [3, 30], size=(64, 48))

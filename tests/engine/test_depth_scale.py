@@ -1,12 +1,11 @@
 """The scale path fed by a depth backend, on a rendered scene (the CI walk-along, 48 frames).
 
 The network is replaced by the scene's true depth with ZoeD_N-like errors (tram_engine.depth.standin);
-the SLAM depth is the true depth divided by a known scale. Keyframes go through the same helper the
-pipeline uses (stretched to TRAM's SLAM size), then TRAM's estimator through the camera pipeline's
-apply_depth_scale. Rendered once per machine and cached (tram_engine.synth).
+the SLAM depth is the true depth divided by a known scale. The camera is scaled by the helper the
+pipeline is to call (scale_camera_from_depth: keyframes stretched to TRAM's SLAM size, predicted in
+batches, TRAM's estimator through the camera pipeline's apply_depth_scale). Rendered once per
+machine and cached (tram_engine.synth).
 """
-
-import math
 
 import cv2
 import numpy as np
@@ -15,18 +14,11 @@ import pytest
 from conftest import shared_data
 from tram_engine.bench import Scene, _frames, _scene
 from tram_engine.camera.base import CameraEstimate
-from tram_engine.camera.pipeline import apply_depth_scale
-from tram_engine.depth import keyframe_depth_maps
+from tram_engine.depth.camera_scale import scale_camera_from_depth, slam_image_size
 from tram_engine.depth.standin import Corruption, CorruptedTruthDepth
 from tram_engine.metrics.camera import scale_error_percent
 
 S_TRUE = 0.37          # metres per SLAM unit: slam depth = true depth / S_TRUE
-
-
-def slam_size(W0: int, H0: int) -> tuple[int, int]:
-    """TRAM's DROID image size (tram-facts.md 1.4): area ~ 384x512, then multiples of 8."""
-    s = math.sqrt(384 * 512 / (H0 * W0))
-    return int(W0 * s) // 8 * 8, int(H0 * s) // 8 * 8
 
 
 @pytest.fixture(scope="module")
@@ -61,23 +53,22 @@ def slam_estimate(gt, truth, size, far_slam_m=60.0):
 
 
 def run_scale(gt, frames, corruption=Corruption(), masked=True):
-    """Corrupted keyframe depth through the keyframe helper and the camera pipeline's scale step."""
-    size = slam_size(*gt.image_size)
+    """Corrupted keyframe depth through the pipeline's depth-scale helper."""
     masks = [(m > 0).astype(np.uint8) for m in gt.masks]
     truth = with_sky(gt)
     backend = CorruptedTruthDepth(truth, {k: masks[k] for k in truth}, corruption)
-    maps = keyframe_depth_maps(backend, frames, sorted(truth), size, batch_size=2)
-    est = slam_estimate(gt, truth, size)
-    apply_depth_scale(est, maps, masks if masked else None, "depth:truth+corruption")
+    est = slam_estimate(gt, truth, slam_image_size(*gt.image_size))
+    maps = scale_camera_from_depth(est, enumerate(frames), masks if masked else None, backend, batch_size=2)
     return est, maps, truth
 
 
 def test_scale_from_corrupted_depth_within_3_percent(scene):
     gt, frames = scene
-    assert slam_size(*gt.image_size) == (584, 328)
+    assert slam_image_size(*gt.image_size) == slam_image_size(1920, 1080) == (584, 328)
+    assert slam_image_size(640, 480) == (512, 384)                     # tram-facts.md 1.4
     for seed in range(4):
         est, maps, truth = run_scale(gt, frames, Corruption(seed=seed))
-        assert est.scale_source == "depth:truth+corruption"
+        assert est.scale_source == "depth:truth+corruption" and est.stats["depth_model"] == "truth+corruption"
         assert len(est.stats["keyframe_scales"]) == len(truth) == 5
         assert abs(est.scale / S_TRUE - 1) <= 0.03, seed
         assert scale_error_percent(est.t, gt.cam_T) <= 3.0, seed

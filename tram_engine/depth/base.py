@@ -35,23 +35,37 @@ def check_images(images) -> np.ndarray:
     return images
 
 
-def keyframe_depth_maps(backend: DepthBackend, frames, keyframes, size: tuple[int, int], start: int = 0,
-                        batch_size: int = 4, bgr: bool = True) -> dict[int, np.ndarray]:
-    """{keyframe index: depth (H,W) at size=(W,H)}. frames[k - start] is keyframe k's image (BGR by
-    default, as the video reader gives them); each is stretched to `size` first, as TRAM does."""
+def keyframe_depth_maps(backend: DepthBackend, frames, keyframes, size: tuple[int, int], batch_size: int = 4,
+                        bgr: bool = True) -> dict[int, np.ndarray]:
+    """{keyframe index: depth (H,W) at size=(W,H)}. frames: (frame index, image) pairs in any
+    order, e.g. a video reader's stream (BGR by default); only keyframes are kept and predicted,
+    in batches, each stretched to `size` first, as TRAM does."""
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     W, H = int(size[0]), int(size[1])
-    keys = [int(k) for k in keyframes]
+    wanted = {int(k) for k in keyframes}
     out: dict[int, np.ndarray] = {}
-    for i in range(0, len(keys), batch_size):
-        chunk = keys[i:i + batch_size]
-        batch = []
-        for k in chunk:
-            img = np.asarray(frames[k - start])
-            if bgr:
-                img = img[:, :, ::-1]
-            batch.append(cv2.resize(np.ascontiguousarray(img), (W, H), interpolation=cv2.INTER_LINEAR))
-        depth = backend.predict(np.stack(batch), frame_ids=chunk)
-        out.update({k: d for k, d in zip(chunk, depth)})
+    batch, ids = [], []
+
+    def flush():
+        depth = backend.predict(np.stack(batch), frame_ids=list(ids))
+        out.update({k: d for k, d in zip(ids, depth)})
+        batch.clear()
+        ids.clear()
+
+    for index, img in frames:
+        if int(index) not in wanted or int(index) in out or int(index) in ids:
+            continue
+        img = np.asarray(img)
+        if bgr:
+            img = img[:, :, ::-1]
+        batch.append(cv2.resize(np.ascontiguousarray(img), (W, H), interpolation=cv2.INTER_LINEAR))
+        ids.append(int(index))
+        if len(batch) == batch_size:
+            flush()
+    if batch:
+        flush()
+    missing = sorted(wanted - set(out))
+    if missing:
+        raise ValueError(f"keyframes {missing[:10]} are not among the frames given")
     return out
