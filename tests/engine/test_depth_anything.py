@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.checkpoints import cheap_tensor
 from tram_engine.depth.depth_anything import (DAConfig, DepthAnythingBackend, DepthAnythingV2Metric, DinoV2,
                                               depth_anything_spec, load_depth_anything, net_input_size)
+from tram_engine.depth.backends import open_depth_backend
 from tram_engine.models.checkpoint import CheckpointError, build_on_meta, check_state_dict, module_shapes
 
 
@@ -122,3 +124,20 @@ def test_strict_loader(tmp_path):
     assert not report.ok and len(report.missing) == 12 * 14 and not report.unexpected
     with pytest.raises(ValueError, match="variant"):
         DepthAnythingBackend.from_checkpoint(path, variant="nyu")
+
+
+def test_open_by_name_from_the_models_folder(tmp_path):
+    """The full-size small model from a file of the official layout (cheap expanded storages)."""
+    gen = torch.Generator().manual_seed(0)
+    state = {k: cheap_tensor(v, torch.float32, gen)
+             for k, v in module_shapes(build_on_meta(DepthAnythingV2Metric)).items()}
+    torch.save(state, tmp_path / "depth_anything_v2_metric_vkitti_vits.pth")
+    backend = open_depth_backend("depth-anything-outdoor", tmp_path)
+    assert backend.name == "depth-anything-v2-metric-small" and backend.valid_range == (0.0, 80.0)
+    assert torch.equal(backend.model.pretrained.pos_embed, state["pretrained.pos_embed"])
+    with pytest.raises(ValueError, match=r"depth_anything_v2_metric_hypersim_vits\.pth at .*Hypersim-Small"):
+        open_depth_backend("depth-anything-indoor", tmp_path)
+    with pytest.raises(ValueError, match=r"ZoeD_M12_N\.pt at"):
+        open_depth_backend("zoedepth", tmp_path)
+    with pytest.raises(ValueError, match="unknown depth model 'midas'.*zoedepth"):
+        open_depth_backend("midas", tmp_path)

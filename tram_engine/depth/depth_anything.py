@@ -194,7 +194,9 @@ class DPTHead(nn.Module):
         p = s.refinenet2(p, r2, size=r1.shape[2:])
         p = s.refinenet1(p, r1)
         out = F.interpolate(s.output_conv1(p), (gh * patch, gw * patch), mode="bilinear", align_corners=True)
-        return s.output_conv2(out)
+        # last convs and sigmoid in float32 under bf16 autocast: the output is metres / max depth
+        with torch.autocast(out.device.type, enabled=False):
+            return s.output_conv2(out.float())
 
 
 class DepthAnythingV2Metric(nn.Module):
