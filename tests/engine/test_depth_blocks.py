@@ -272,3 +272,12 @@ def test_conditional_log_binomial_and_expected_depth():
             np.testing.assert_allclose(probs[0, :, i, j], ref, atol=2e-6)
             depth = float((probs[0, :, i, j] * centres[0, :, i, j]).sum())
             assert centres[0, :, i, j].min() <= depth <= centres[0, :, i, j].max()
+
+
+def test_index_cache_from_inference_mode_allows_gradients_later():
+    attn = Attention(8, 2, grid=4)
+    with torch.inference_mode():
+        attn(torch.randn(1, 7, 8), (2, 3))          # fills the per-grid index cache
+    x = torch.randn(1, 7, 8, requires_grad=True)
+    attn(x, (2, 3)).sum().backward()                 # an inference tensor here would raise
+    assert x.grad is not None and torch.isfinite(x.grad).all()

@@ -68,7 +68,8 @@ class Attention(nn.Module):
         table = torch.cat([pairs, table[side * side:]])
         index = self._index_cache.get((gh, gw))
         if index is None or index.device != table.device:
-            index = self._index_cache[(gh, gw)] = relative_position_index(gh, gw).to(table.device)
+            with torch.inference_mode(False):   # a normal tensor, usable later with autograd on
+                index = self._index_cache[(gh, gw)] = relative_position_index(gh, gw).to(table.device)
         n = gh * gw + 1
         return table[index.reshape(-1)].reshape(n, n, -1).permute(2, 0, 1)
 
