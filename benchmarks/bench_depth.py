@@ -7,9 +7,10 @@ against float32, measured in the same run on the same images; Depth Anything V2 
 Each keyframe runs as TRAM runs it: reflect padding, the keep-aspect resize to the network size,
 the horizontally flipped copy in the same batch, bicubic back, crop. Random weights time the
 real network (same shapes, same work). The modes alternate keyframe by keyframe so a change in
-machine load hits both; the load average is printed. The layer-scale gammas are set to 0.1 (not
-timm's 1e-5 init) so the random transformer is not an identity map and the bf16-vs-fp32 depth
-difference means something; it is still not the trained model's difference.
+machine load hits every mode; the load average is printed. The random weights are drawn so the
+signal survives all 24 blocks (`activate`): with PyTorch's default init and timm's 1e-5 layer
+scale the output is one constant and a bf16-vs-fp32 difference would say nothing. It is still
+not the trained model's difference.
 """
 
 from __future__ import annotations
@@ -28,6 +29,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tram_engine.depth import depth_anything as da  # noqa: E402
 from tram_engine.depth.zoedepth import ZoeConfig, ZoeDepthBackend, ZoeDepthN, net_input_size, pad_sizes  # noqa: E402
+
+
+def activate(model: torch.nn.Module) -> None:
+    """Weights N(0, 1/fan_in), biases N(0, 0.1^2), layer scale 0.1, position bias tables N(0, 0.5^2)."""
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if name.endswith(("gamma_1", "gamma_2")):
+                p.fill_(0.1)
+            elif name.endswith("relative_position_bias_table"):
+                p.normal_(0, 0.5)
+            elif p.dim() >= 2 and not name.endswith("cls_token"):
+                p.normal_(0, p[0].numel() ** -0.5)
+            elif p.dim() == 1 and "norm" not in name:
+                p.normal_(0, 0.1)
 
 
 def timed(backend, image: np.ndarray) -> tuple[float, np.ndarray]:
@@ -52,10 +67,7 @@ def main(argv=None) -> int:
     torch.manual_seed(0)
     t0 = time.perf_counter()
     model = ZoeDepthN().eval()
-    with torch.no_grad():
-        for name, p in model.named_parameters():
-            if name.endswith(("gamma_1", "gamma_2")):
-                p.fill_(0.1)
+    activate(model)
     build_s = time.perf_counter() - t0
     params = sum(p.numel() for p in model.parameters())
     ph, pw = pad_sizes(H, W)
