@@ -35,8 +35,10 @@ def test_layout_and_published_size():
     # ViT: 5 + 14 per block + final norm; head: projects, resizes, layerN_rn, 4 fusions of 10, outputs
     assert len(shapes) == 5 + 12 * 14 + 2 + 8 + 6 + 4 + 4 * 10 + 2 + 4
     with torch.device("meta"):
-        params = sum(p.numel() for p in DepthAnythingV2Metric().parameters())
-    assert round(params / 1e6, 1) == 24.8          # the model card's "24.8M" for V2-Small
+        model = DepthAnythingV2Metric()
+        depth = model(torch.empty(1, 3, 518, 924))            # TRAM's 584x328 keyframe, official sizing
+    assert round(sum(p.numel() for p in model.parameters()) / 1e6, 1) == 24.8   # the model card's "24.8M"
+    assert tuple(depth.shape) == (1, 518, 924)
 
 
 def bicubic_scale(img: np.ndarray, sy: float, sx: float) -> np.ndarray:

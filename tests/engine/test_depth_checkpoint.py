@@ -12,7 +12,7 @@ import torch
 from helpers.checkpoints import manifest, state_dict_from_manifest, write_checkpoint
 from tram_engine.cli import main
 from tram_engine.depth.beit import relative_position_index
-from tram_engine.depth.zoedepth import ZoeConfig, ZoeDepthN, load_zoedepth, prepare_state_dict
+from tram_engine.depth.zoedepth import ZoeConfig, ZoeDepthN, infer, load_zoedepth, prepare_state_dict
 from tram_engine.models.checkpoint import (CheckpointError, build_on_meta, check_checkpoint, checkpoint_spec,
                                            module_shapes)
 
@@ -101,3 +101,17 @@ def test_load_copies_every_value(tmp_path):
     x = torch.rand(1, 3, 40, 56, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         assert torch.equal(loaded(x), source(x))
+
+
+def test_full_size_forward_shapes_on_meta():
+    """The full model at TRAM's SLAM size, shapes only (meta tensors, nothing allocated): the
+    padded 686x404 keyframe runs at 640x384, i.e. 24x40 patches, with the bias tables resized."""
+    with torch.device("meta"):
+        model = ZoeDepthN()
+        mid = model.core(torch.empty(2, 3, 404, 686))
+        depth = infer(model, torch.empty(1, 3, 328, 584))
+    assert tuple(mid["out_conv"].shape) == (2, 32, 384, 640) and tuple(mid["rel_depth"].shape) == (2, 384, 640)
+    assert tuple(mid["l4_rn"].shape) == (2, 256, 12, 20)
+    assert [tuple(p.shape[1:]) for p in mid["fusion"]] == [(256, 24, 40), (256, 48, 80), (256, 96, 160),
+                                                           (256, 192, 320)]
+    assert tuple(depth.shape) == (1, 1, 328, 584)

@@ -7,10 +7,12 @@ does that for any backend, in batches.
 
 from __future__ import annotations
 
+import contextlib
 from abc import ABC, abstractmethod
 
 import cv2
 import numpy as np
+import torch
 
 
 class DepthBackend(ABC):
@@ -24,6 +26,12 @@ class DepthBackend(ABC):
     def predict(self, images: np.ndarray, frame_ids=None) -> np.ndarray:
         """images: (N,H,W,3) uint8 RGB; returns (N,H,W) float32 depth in metres, same size.
         frame_ids: the frame index of each image; networks ignore it, ground-truth sources need it."""
+
+
+def float32_region(device_type: str):
+    """Autocast off, so the enclosed ops run in float32; meta tensors (full-size shape checks)
+    have no autocast to turn off."""
+    return contextlib.nullcontext() if device_type == "meta" else torch.autocast(device_type, enabled=False)
 
 
 def check_images(images) -> np.ndarray:

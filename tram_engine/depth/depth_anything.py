@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..models.checkpoint import CheckpointSpec, load_into, read_checkpoint, register_checkpoint, state_dict_entry
-from .base import DepthBackend, check_images
+from .base import DepthBackend, check_images, float32_region
 from .dpt import FusionBlock
 
 MEAN = np.array([0.485, 0.456, 0.406])
@@ -195,7 +195,7 @@ class DPTHead(nn.Module):
         p = s.refinenet1(p, r1)
         out = F.interpolate(s.output_conv1(p), (gh * patch, gw * patch), mode="bilinear", align_corners=True)
         # last convs and sigmoid in float32 under bf16 autocast: the output is metres / max depth
-        with torch.autocast(out.device.type, enabled=False):
+        with float32_region(out.device.type):
             return s.output_conv2(out.float())
 
 

@@ -22,7 +22,7 @@ from torch import nn
 
 from ..models.checkpoint import (CheckpointError, CheckpointSpec, load_into, read_checkpoint, register_checkpoint,
                                  state_dict_entry)
-from .base import DepthBackend, check_images
+from .base import DepthBackend, check_images, float32_region
 from .beit import BeitConfig, relative_position_index
 from .bins import Attractor, ConditionalLogBinomial, Projector, SeedBinRegressor
 from .dpt import DPTConfig, MidasDPT
@@ -107,7 +107,7 @@ class ZoeDepthN(nn.Module):
         mid = self.core(x)
         # The bin head runs in float32 even under bf16 autocast: its output is a probability-weighted
         # sum of bin centres in metres, where bf16's 3 significant digits would show directly.
-        with torch.autocast(x.device.type, enabled=False):
+        with float32_region(x.device.type):
             bottleneck = self.conv2(mid["l4_rn"].float())
             centres = self.seed_bin_regressor(bottleneck)
             embedding = self.seed_projector(bottleneck)
