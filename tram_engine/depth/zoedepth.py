@@ -103,7 +103,7 @@ class ZoeDepthN(nn.Module):
         self.conditional_log_binomial = ConditionalLogBinomial(cfg.dpt.head_features + 1, e, cfg.n_bins,
                                                                cfg.min_temp, cfg.max_temp)
 
-    def forward(self, x: torch.Tensor, return_bins: bool = False):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         mid = self.core(x)
         # The bin head runs in float32 even under bf16 autocast: its output is a probability-weighted
         # sum of bin centres in metres, where bf16's 3 significant digits would show directly.
@@ -122,10 +122,7 @@ class ZoeDepthN(nn.Module):
             embedding = F.interpolate(embedding, last.shape[2:], mode="bilinear", align_corners=True)
             probs = self.conditional_log_binomial(last, embedding)
             centres = F.interpolate(centres, probs.shape[2:], mode="bilinear", align_corners=True)
-            depth = (probs * centres).sum(dim=1, keepdim=True)
-        if return_bins:
-            return depth, probs, centres
-        return depth
+            return (probs * centres).sum(dim=1, keepdim=True)
 
 
 def infer(model: ZoeDepthN, x: torch.Tensor, pad: bool = True, flip: bool = True) -> torch.Tensor:
