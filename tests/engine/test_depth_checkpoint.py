@@ -12,7 +12,7 @@ import torch
 from helpers.checkpoints import manifest, state_dict_from_manifest, write_checkpoint
 from tram_engine.cli import main
 from tram_engine.depth.beit import relative_position_index
-from tram_engine.depth.zoedepth import ZoeConfig, ZoeDepthN, infer, load_zoedepth, prepare_state_dict
+from tram_engine.depth.zoedepth import ZoeConfig, ZoeDepthBackend, ZoeDepthN, infer, load_zoedepth, prepare_state_dict
 from tram_engine.models.checkpoint import (CheckpointError, build_on_meta, check_checkpoint, checkpoint_spec,
                                            module_shapes)
 
@@ -76,8 +76,8 @@ def test_loader_refuses_by_name_and_loads_values(tmp_path):
     path = write_checkpoint(tmp_path / "short.pt", state, "model")
     with pytest.raises(CheckpointError, match=r"short\.pt.*\n(.*\n)*.*seed_projector\._net\.0\.bias"):
         load_zoedepth(path)
-    with pytest.raises(CheckpointError, match="no such checkpoint"):
-        load_zoedepth(tmp_path / "absent.pt")
+    with pytest.raises(CheckpointError, match="absent.pt: no such checkpoint"):
+        ZoeDepthBackend.from_checkpoint(tmp_path / "absent.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="junk.pt"):
         load_zoedepth(tmp_path / "junk.pt")

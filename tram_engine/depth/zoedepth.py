@@ -20,8 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..models.checkpoint import (CheckpointError, CheckpointSpec, load_into, read_checkpoint, register_checkpoint,
-                                 state_dict_entry)
+from ..models.checkpoint import CheckpointSpec, load_into, read_checkpoint, register_checkpoint, state_dict_entry
 from .base import DepthBackend, check_images, float32_region
 from .beit import BeitConfig, relative_position_index
 from .bins import Attractor, ConditionalLogBinomial, Projector, SeedBinRegressor
@@ -197,8 +196,6 @@ class ZoeDepthBackend(DepthBackend):
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu", **kwargs) -> ZoeDepthBackend:
-        if not Path(path).is_file():
-            raise CheckpointError(f"{path}: no such ZoeDepth checkpoint (expected ZoeD_M12_N.pt)")
         return cls(load_zoedepth(path, device), device=device, **kwargs)
 
     @torch.inference_mode()
