@@ -31,6 +31,15 @@ PERSON_FRACTION = 0.30
 PERSON_SPEED = np.array([0.015, 0.0, 0.0])   # metres per frame, world axes
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # these tensors are small: with the cores shared, a second OpenMP thread mostly spins and waits
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def scene():
     shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")

@@ -18,6 +18,15 @@ from tram_engine.models.checkpoint import (CheckpointError, build_on_meta, check
                                            load_into, module_shapes)
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # these tensors are small: with the cores shared, a second OpenMP thread mostly spins and waits
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def test_module_has_every_official_name_and_shape():
     official = manifest("droid")
     ours = module_shapes(build_on_meta(DroidNet))

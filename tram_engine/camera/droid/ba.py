@@ -24,7 +24,15 @@ DEPTH_EPS = 1e-7
 def _normal_equations(poses, disps, K, targets, weights, ii, jj):
     coords, valid, Ji, Jj, Jz = reproject(poses, disps, K, ii, jj, jacobians=True)
     r = targets - coords
-    w = WEIGHT_SCALE * weights * valid[..., None].to(weights.dtype)
+    # points behind the camera (or overflowing ones, from a bad start) contribute nothing
+    valid = valid & torch.isfinite(r).all(-1) & torch.isfinite(Ji).all((-2, -1)) & torch.isfinite(Jj).all((-2, -1)) \
+        & torch.isfinite(Jz).all(-1)
+    keep = valid[..., None]
+    r = torch.where(keep, r, 0.0)
+    Ji = torch.where(keep[..., None], Ji, 0.0)
+    Jj = torch.where(keep[..., None], Jj, 0.0)
+    Jz = torch.where(keep, Jz, 0.0)
+    w = WEIGHT_SCALE * weights * keep.to(weights.dtype)
     E = len(ii)
     wJi = w[..., None] * Ji
     wJj = w[..., None] * Jj
@@ -105,16 +113,24 @@ def bundle_adjust(poses: torch.Tensor, disps: torch.Tensor, K: torch.Tensor, tar
             dz = (Q * rhs).reshape(N, h, w)
             upd = torch.zeros(N, dtype=torch.bool, device=dev)
             upd[sources] = True
-            disps = torch.where(upd[:, None, None], (disps + dz).clamp(min=MIN_DISP), disps)
+            new = (disps + dz).clamp(min=MIN_DISP)
+            disps = torch.where(upd[:, None, None] & torch.isfinite(new), new, disps)
         poses = poses.clone()
-        poses[t0:t1] = lie.normalize(lie.retract(poses[t0:t1], dx_full[:n]))
+        moved = lie.normalize(lie.retract(poses[t0:t1], dx_full[:n]))
+        # a step that overflows (possible from a wild start, e.g. an untrained network) is not taken
+        poses[t0:t1] = torch.where(torch.isfinite(moved).all(-1, keepdim=True), moved, poses[t0:t1])
     return poses, disps
 
 
 def _damped_solve(S: torch.Tensor, y: torch.Tensor, lm: float, ep: float) -> torch.Tensor:
-    A = S + torch.diag(ep + lm * torch.diagonal(S))
-    L, info = torch.linalg.cholesky_ex(A)
-    if int(info) != 0:
-        return torch.linalg.lstsq(A, y[:, None]).solution[:, 0]
-    return torch.cholesky_solve(y[:, None], L)[:, 0]
+    """Cholesky of the damped system; more damping if it is not positive definite, and no step at
+    all when it stays singular or is not finite (DROID's solver also skips such a step)."""
+    if not (torch.isfinite(S).all() and torch.isfinite(y).all()):
+        return torch.zeros_like(y)
+    for extra in (1.0, 1e2, 1e4):
+        A = S + torch.diag(extra * ep + lm * torch.diagonal(S))
+        L, info = torch.linalg.cholesky_ex(A)
+        if int(info) == 0:
+            return torch.cholesky_solve(y[:, None], L)[:, 0]
+    return torch.zeros_like(y)
 

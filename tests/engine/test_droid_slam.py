@@ -1,0 +1,137 @@
+"""The masked DROID-SLAM driver's plumbing, with a randomly initialised DroidNet.
+
+Random weights cannot track, so these tests check structure, not accuracy: the SLAM size rule,
+input and confidence masking, that every frame gets a finite pose, the static path and the focal
+search's bookkeeping. Where the driver's decisions depend on the flow head, its last layer is set
+by hand: zero output (no image motion: the motion filter never adds a second keyframe) or a
+constant 3 px (every frame moves more than the 2.4 px filter threshold). Trajectory accuracy with
+the real droid.pth is unverified here. Frames run at a small SLAM size (120 x 64) with a 4-keyframe
+warmup and short global BAs to keep this fast.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+import torch
+from conftest import shared_data
+
+from tram_engine.camera.base import CameraEstimate
+from tram_engine.camera.droid import slam
+from tram_engine.camera.droid.net import DroidNet
+
+AREA = 64 * 128
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # these tensors are small: with the cores shared, a second OpenMP thread mostly spins and waits
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _tiny(preset):
+    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
+    if not os.environ.get("TRAM_BLENDER_PYTHON") and importlib.util.find_spec("bpy") is None:
+        pytest.skip("no renderer: the PyPI bpy module (or $TRAM_BLENDER_PYTHON) is needed")
+    from tram_engine.bench import _frames, _masks
+    from tram_engine.synth import SynthSettings, load_ground_truth, synthesize
+
+    gt = load_ground_truth(synthesize(SynthSettings(seed=0, frames=48, width=320, height=180, preset=preset)))
+    return gt, _frames(gt.video), _masks(gt)
+
+
+def _net(flow_px: float) -> DroidNet:
+    torch.manual_seed(0)
+    net = DroidNet().eval()
+    with torch.no_grad():
+        net.update.delta[2].weight.zero_()
+        net.update.delta[2].bias.fill_(flow_px)
+    return net
+
+
+def test_slam_size_rule():
+    assert slam.slam_size(1080, 1920)[2:] == (328, 584)
+    assert slam.slam_size(360, 640)[2:] == (328, 584)
+    assert slam.slam_size(480, 640)[2:] == (384, 512)
+    h1, w1, H, W = slam.slam_size(1000, 700)
+    assert (H % 8, W % 8) == (0, 0) and h1 - H < 8 and w1 - W < 8 and H > W
+
+
+def test_prepare_blacks_out_person_pixels_and_marks_person_cells():
+    frame = np.full((180, 320, 3), 200, np.uint8)
+    mask = np.zeros((180, 320), np.uint8)
+    mask[:, :160] = 1                               # left half is a person
+    images, cells, (H0, W0, h1, w1, H, W) = slam.prepare([frame], [mask], AREA)
+    assert images.shape == (1, 3, H, W) and cells.shape == (1, H // 8, W // 8)
+    left = images[0, :, :, : W // 2 - 1]
+    right = images[0, :, :, W // 2 + 1:]
+    assert int(left.max()) == 0 and int(right.min()) == 200
+    assert cells[0, :, : W // 16].all() and not cells[0, :, W // 16 + 1:].any()
+
+
+def test_mask_weights_zeroes_only_source_person_cells():
+    cells = torch.zeros(3, 4, 5, dtype=torch.bool)
+    cells[1, 0, 0] = True
+    w = torch.rand(2, 4, 5, 2) + 0.1
+    out = slam.mask_weights(w, cells, torch.tensor([1, 2]))
+    assert (out[0, 0, 0] == 0).all() and torch.equal(out[0].flatten()[2:], w[0].flatten()[2:])
+    assert torch.equal(out[1], w[1])                # edge from keyframe 2: its own (empty) mask
+
+
+def test_static_clip_gives_identity_poses_without_slam():
+    gt, frames, masks = _tiny("static")
+    est = slam.estimate(frames, masks, net=_net(0.0), options=slam.SlamOptions(area=AREA), start=5)
+    assert isinstance(est, CameraEstimate) and est.static
+    assert est.R.shape == (48, 3, 3) and np.allclose(est.R, np.eye(3)) and np.allclose(est.t, 0)
+    assert est.focal_source == "default" and est.intrinsics[0] == 320 and est.keyframes == [5]
+
+
+def test_moving_clip_every_frame_gets_a_pose_and_person_cells_carry_no_weight():
+    gt, frames, masks = _tiny("walk-along")
+    n = 10
+    net = _net(3.0)
+    options = slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1))
+    images, cells, _ = slam.prepare(frames[:n], masks[:n], AREA)
+    assert cells.any()
+    K8 = torch.tensor([288.0, 288.0, 160.0, 90.0]) * 0.4 / 8
+    run, poses = slam.run_slam(net, images, cells, K8, options)
+    assert poses.shape == (n, 7) and torch.isfinite(poses).all()
+    assert torch.allclose(poses[:, 3:].norm(dim=-1), torch.ones(n), atol=1e-4)
+    assert run.count >= 2 and run.initialized and run.stats["update_calls"] > 0
+    assert run.tstamp == sorted(run.tstamp) and run.tstamp[0] == 0
+    # TRAM's masking: the final graph's confidences are zero on every source person cell
+    e = run.edges
+    person = run.cells[e.ii]
+    assert person.any()
+    assert float(e.weight[person].abs().max()) == 0.0 and float(e.weight[~person].min()) > 0
+    up = run.upsampled_depths()
+    assert up.shape == (run.count, 64, 120) and torch.isfinite(up).all()
+
+
+def test_focal_search_and_estimate_outputs():
+    gt, frames, masks = _tiny("walk-along")
+    n = 12
+    est = slam.estimate(frames[:n], masks[:n], net=_net(3.0),
+                        options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)), start=100)
+    assert not est.static and est.R.shape == (n, 3, 3) and est.t.shape == (n, 3)
+    assert np.allclose(est.R @ est.R.transpose(0, 2, 1), np.eye(3), atol=1e-5)
+    search = est.stats["focal_search"]
+    assert sorted(search) == [320.0] + [float(f) for f in range(500, 1401, 100)]
+    best = min(search, key=search.get)
+    assert est.focal_source == "estimated:reprojection-search"
+    assert tuple(est.intrinsics) == (best, best, 160.0, 90.0)
+    assert est.keyframes[0] == 100 and all(100 <= k < 100 + n for k in est.keyframes)
+    assert len(est.keyframe_depths) == len(est.keyframes)
+    frame, uv, depth = est.keyframe_depths[0]
+    assert frame == est.keyframes[0] and uv.shape == (len(depth), 2) and (depth > 0).all()
+    assert uv[:, 0].max() < 320 and uv[:, 1].max() < 180
+    # a known focal length skips the search
+    known = slam.estimate(frames[:n], masks[:n], net=_net(3.0), focal=400.0,
+                          options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)))
+    assert known.focal_source == "user" and known.stats["focal_search"] == {} and known.intrinsics[0] == 400.0

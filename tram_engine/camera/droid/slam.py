@@ -1,0 +1,506 @@
+"""Masked DROID-SLAM driver: motion filter, frontend, global BA, trajectory filler (tram-facts 1.3-1.6, 5).
+
+Keyframes hold a pose (world-to-camera), an inverse-depth map at 1/8 resolution, features,
+context and the person mask at 1/8. Edges (factors) hold the update operator's hidden state, the
+current flow target and confidence. TRAM's masking happens twice: person pixels are black in the
+network input, and each edge's confidences are zeroed on its source keyframe's person cells
+right after the update operator, before every BA.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+
+from ..base import CameraEstimate
+from . import lie
+from .ba import bundle_adjust
+from .corr import CorrPyramid, OnTheFlyCorr
+from .net import DroidNet, convex_upsample
+from .projective import frame_distance, pixel_grid, reproject
+
+SLAM_AREA = 384 * 512
+FOCAL_CANDIDATES = tuple(range(500, 1401, 100))
+
+
+@dataclass
+class SlamOptions:
+    """TRAM's slam_args (tram-facts 1.6) and DROID's per-stage iteration counts (5.2)."""
+    filter_thresh: float = 2.4
+    warmup: int = 8
+    keyframe_thresh: float = 4.0
+    frontend_thresh: float = 16.0
+    frontend_window: int = 25
+    frontend_radius: int = 2
+    frontend_nms: int = 1
+    backend_thresh: float = 22.0
+    backend_radius: int = 2
+    backend_nms: int = 3
+    beta: float = 0.3
+    max_age: int = 25
+    frontend_ba_iters: int = 3
+    backend_steps: tuple = (7, 12)
+    upsample: bool = True
+    area: int = SLAM_AREA                     # image area the frames are resized to (TRAM: 384 x 512)
+    device: str = "cpu"
+
+
+def slam_size(H0: int, W0: int, area: int = SLAM_AREA) -> tuple[int, int, int, int]:
+    """(h1, w1) resized, (H, W) after cropping to multiples of 8 from the top-left (tram-facts 1.4)."""
+    s = np.sqrt(area / (H0 * W0))
+    h1, w1 = int(H0 * s), int(W0 * s)
+    return h1, w1, h1 - h1 % 8, w1 - w1 % 8
+
+
+def prepare(frames, masks, area: int = SLAM_AREA):
+    """BGR frames -> masked uint8-range tensors (N,3,H,W), person cells (N,H/8,W/8) bool, size info."""
+    H0, W0 = frames[0].shape[:2]
+    h1, w1, H, W = slam_size(H0, W0, area)
+    images, cells = [], []
+    for n, frame in enumerate(frames):
+        img = cv2.resize(frame, (w1, h1), interpolation=cv2.INTER_AREA)[:H, :W].copy()
+        mask = None if masks is None else masks[n]
+        if mask is not None:
+            m = (np.asarray(mask) > 0).astype(np.float32)
+            # TRAM stretches the mask straight to (H, W) and to (H/8, W/8), rounding at 0.5
+            img[cv2.resize(m, (W, H), interpolation=cv2.INTER_AREA) >= 0.5] = 0
+            cells.append(cv2.resize(m, (W // 8, H // 8), interpolation=cv2.INTER_AREA) >= 0.5)
+        else:
+            cells.append(np.zeros((H // 8, W // 8), bool))
+        images.append(torch.from_numpy(img).permute(2, 0, 1))
+    return torch.stack(images), torch.from_numpy(np.stack(cells)), (H0, W0, h1, w1, H, W)
+
+
+def _sane(coords: torch.Tensor) -> torch.Tensor:
+    """Reprojections far outside the image read zero correlation anyway; bounding them keeps the
+    network's input finite when the poses are wild (an untrained network, a lost track)."""
+    return torch.nan_to_num(coords, nan=-1e4).clamp(-1e4, 1e4)
+
+
+def mask_weights(weight: torch.Tensor, cells: torch.Tensor, ii: torch.Tensor) -> torch.Tensor:
+    """TRAM: zero both flow components of edge (i -> j) wherever keyframe i's person mask is set."""
+    return torch.where(cells[ii][..., None], torch.zeros_like(weight), weight)
+
+
+@dataclass
+class _Edges:
+    ii: torch.Tensor
+    jj: torch.Tensor
+    net: torch.Tensor
+    target: torch.Tensor
+    weight: torch.Tensor
+    age: torch.Tensor
+    corr: list = field(default_factory=list)   # one CorrPyramid per edge (frontend) or empty (global BA)
+
+
+class DroidSLAM:
+    def __init__(self, net: DroidNet, K8: torch.Tensor, options: SlamOptions | None = None):
+        self.net = net.eval()
+        self.opt = options or SlamOptions()
+        self.dev = torch.device(self.opt.device)
+        self.K8 = K8.to(self.dev, torch.float32)      # (4,) at 1/8 of the SLAM image
+        self.tstamp: list[int] = []
+        self.poses = self.disps = self.fmaps = self.hidden = self.inp = self.cells = None
+        self.eta: torch.Tensor | None = None
+        self.upmask: torch.Tensor | None = None
+        self.edges: _Edges | None = None
+        self.inactive: _Edges | None = None
+        self.initialized = False
+        self.stats = {"update_calls": 0, "ba_masked_cells": 0}
+
+    # -- keyframe buffers ---------------------------------------------------------------------
+
+    @property
+    def count(self) -> int:
+        return len(self.tstamp)
+
+    def _append(self, t, fmap, hidden, inp, cells):
+        h, w = fmap.shape[-2:]
+        pose = lie.identity((1,), device=self.dev) if self.poses is None else self.poses[-1:].clone()
+        disp = torch.ones(1, h, w, device=self.dev) if self.disps is None else \
+            torch.full((1, h, w), float(self.disps[-1].mean()), device=self.dev)
+        cat = (lambda a, b: b if a is None else torch.cat([a, b]))
+        self.poses, self.disps = cat(self.poses, pose), cat(self.disps, disp)
+        self.fmaps, self.hidden, self.inp = cat(self.fmaps, fmap), cat(self.hidden, hidden), cat(self.inp, inp)
+        self.cells = cat(self.cells, cells[None].to(self.dev))
+        self.eta = cat(self.eta, torch.zeros(1, h, w, device=self.dev))
+        self.upmask = cat(self.upmask, torch.zeros(1, 576, h, w, device=self.dev))
+        self.tstamp.append(t)
+
+    def _remove_keyframe(self, k: int):
+        keep = [i for i in range(self.count) if i != k]
+        for name in ("poses", "disps", "fmaps", "hidden", "inp", "cells", "eta", "upmask"):
+            setattr(self, name, getattr(self, name)[keep])
+        del self.tstamp[k]
+        for attr in ("edges", "inactive"):
+            e = getattr(self, attr)
+            if e is None:
+                continue
+            m = (e.ii != k) & (e.jj != k)
+            e = self._select(e, m)
+            e.ii = e.ii - (e.ii > k).long()
+            e.jj = e.jj - (e.jj > k).long()
+            setattr(self, attr, e)
+
+    # -- network --------------------------------------------------------------------------------
+
+    def encode(self, image: torch.Tensor):
+        x = DroidNet.normalise(image[None].to(self.dev))
+        hidden, inp = self.net.context(x)
+        return self.net.features(x), hidden, inp
+
+    def motion_filter(self, t: int, image: torch.Tensor, cells: torch.Tensor) -> bool:
+        """Adds frame t as a keyframe when the update operator's flow from the last keyframe is large."""
+        fmap, hidden, inp = self.encode(image)
+        if self.count == 0:
+            self._append(t, fmap, hidden, inp, cells)
+            return True
+        h, w = fmap.shape[-2:]
+        coords = pixel_grid(h, w, device=self.dev)[None]
+        corr = CorrPyramid(self.fmaps[-1:], fmap)(coords)
+        zero = torch.zeros(1, 4, h, w, device=self.dev)
+        c = self.net.update.corr_encoder(corr)
+        m = self.net.update.flow_encoder(zero)
+        gru = self.net.update.gru(self.hidden[-1:], self.inp[-1:], c, m)
+        delta = self.net.update.delta(gru)
+        if float(delta.norm(dim=1).mean()) > self.opt.filter_thresh:
+            self._append(t, fmap, hidden, inp, cells)
+            return True
+        return False
+
+    # -- factor graph ---------------------------------------------------------------------------
+
+    @staticmethod
+    def _select(e: _Edges, m: torch.Tensor) -> _Edges:
+        idx = torch.nonzero(m).squeeze(1).tolist()
+        net = e.net[m] if len(e.net) else e.net          # retired edges keep no hidden state
+        return _Edges(e.ii[m], e.jj[m], net, e.target[m], e.weight[m], e.age[m],
+                      [e.corr[i] for i in idx] if e.corr else [])
+
+    def _new_edges(self, ii, jj, with_corr=True) -> _Edges:
+        coords, _ = reproject(self.poses, self.disps, self.K8.expand(self.count, 4), ii, jj)
+        corr = [CorrPyramid(self.fmaps[i:i + 1], self.fmaps[j:j + 1]) for i, j in zip(ii.tolist(), jj.tolist())] \
+            if with_corr else []
+        return _Edges(ii, jj, self.hidden[ii].clone(), coords, torch.zeros_like(coords),
+                      torch.zeros(len(ii), dtype=torch.long, device=self.dev), corr)
+
+    def add_edges(self, ii, jj):
+        ii, jj = torch.as_tensor(ii, device=self.dev).long(), torch.as_tensor(jj, device=self.dev).long()
+        if self.edges is not None and len(self.edges.ii):
+            have = set(zip(self.edges.ii.tolist(), self.edges.jj.tolist()))
+            keep = torch.tensor([(a, b) not in have for a, b in zip(ii.tolist(), jj.tolist())], dtype=torch.bool)
+            ii, jj = ii[keep], jj[keep]
+        if len(ii) == 0:
+            return
+        new = self._new_edges(ii, jj)
+        self.edges = new if self.edges is None else self._concat(self.edges, new)
+
+    @staticmethod
+    def _concat(a: _Edges, b: _Edges) -> _Edges:
+        return _Edges(torch.cat([a.ii, b.ii]), torch.cat([a.jj, b.jj]), torch.cat([a.net, b.net]),
+                      torch.cat([a.target, b.target]), torch.cat([a.weight, b.weight]), torch.cat([a.age, b.age]),
+                      a.corr + b.corr)
+
+    def retire_edges(self, m: torch.Tensor):
+        """Drop edges m from the active graph, keeping their last target and weight for BA."""
+        old = self._select(self.edges, m)
+        old.corr, old.net = [], old.net[:0]
+        if self.inactive is None:
+            self.inactive = old
+        else:
+            self.inactive = _Edges(torch.cat([self.inactive.ii, old.ii]), torch.cat([self.inactive.jj, old.jj]),
+                                   old.net, torch.cat([self.inactive.target, old.target]),
+                                   torch.cat([self.inactive.weight, old.weight]),
+                                   torch.cat([self.inactive.age, old.age]))
+        self.edges = self._select(self.edges, ~m)
+
+    def distance(self, ii, jj) -> torch.Tensor:
+        """Bidirectional mean induced flow between keyframes (DROID's frame distance)."""
+        ii, jj = torch.as_tensor(ii, device=self.dev).long(), torch.as_tensor(jj, device=self.dev).long()
+        K = self.K8.expand(self.count, 4)
+        return 0.5 * (frame_distance(self.poses, self.disps, K, ii, jj, self.opt.beta)
+                      + frame_distance(self.poses, self.disps, K, jj, ii, self.opt.beta))
+
+    def proximity_edges(self, t0: int, t1: int, rad: int, nms: int, thresh: float, max_edges: int | None = None):
+        """DROID's edge proposal: temporal neighbours within `rad`, then the closest pairs (by frame
+        distance below `thresh`) among keyframes i >= t0, j >= t1, with non-maximum suppression
+        around every chosen or existing pair."""
+        t = self.count
+        ix, jx = torch.arange(t0, t), torch.arange(t1, t)
+        ii, jj = (a.reshape(-1) for a in torch.meshgrid(ix, jx, indexing="ij"))
+        d = self.distance(ii, jj).cpu().clone() if len(ii) else torch.zeros(0)
+        d[(ii - rad) < jj] = float("inf")
+        d[d > 100] = float("inf")
+        ncols = t - t1
+
+        def suppress(i, j):
+            r = max(min(abs(i - j) - 2, nms), 0)
+            for di in range(-nms, nms + 1):
+                for dj in range(-nms, nms + 1):
+                    if abs(di) + abs(dj) <= r and t0 <= i + di < t and t1 <= j + dj < t:
+                        d[(i + di - t0) * ncols + (j + dj - t1)] = float("inf")
+
+        existing = []
+        for e in (self.edges, self.inactive):
+            if e is not None:
+                existing += list(zip(e.ii.tolist(), e.jj.tolist()))
+        for i, j in existing:
+            suppress(i, j)
+        es = []
+        for i in range(t0, t):
+            for j in range(max(i - rad - 1, 0), i):
+                es += [(i, j), (j, i)]
+                if j >= t1:
+                    d[(i - t0) * ncols + (j - t1)] = float("inf")
+        for k in torch.argsort(d).tolist():
+            if d[k] > thresh:
+                break
+            if max_edges is not None and len(es) > max_edges:
+                break
+            i, j = int(ii[k]), int(jj[k])
+            es += [(i, j), (j, i)]
+            suppress(i, j)
+        if es:
+            a, b = zip(*es)
+            self.add_edges(list(a), list(b))
+
+    def update(self, t0: int | None = None, t1: int | None = None, ba_iters: int = 3, lm=1e-4, ep=0.1,
+               low_memory: bool = False, corr_fn=None):
+        """One update-operator pass over the active edges, TRAM's weight masking, then BA."""
+        e = self.edges
+        K = self.K8.expand(self.count, 4)
+        coords = _sane(reproject(self.poses, self.disps, K, e.ii, e.jj)[0])
+        h, w = coords.shape[1:3]
+        grid = pixel_grid(h, w, device=self.dev)
+        motion = torch.cat([coords - grid, e.target - coords], dim=-1).permute(0, 3, 1, 2)
+        if low_memory:
+            # chunks of 8 source keyframes, so the per-source mean in GraphAgg stays whole
+            net = torch.empty_like(e.net)
+            delta = torch.empty_like(coords)
+            weight = torch.empty_like(coords)
+            for first in range(0, int(e.ii.max()) + 1, 8):
+                v = torch.nonzero((e.ii >= first) & (e.ii < first + 8)).squeeze(1)
+                if len(v) == 0:
+                    continue
+                corr = corr_fn(coords[v], e.ii[v], e.jj[v])
+                net[v], delta[v], weight[v], sources, eta, upmask = self.net.update(
+                    e.net[v], self.inp[e.ii[v]], corr, motion[v], e.ii[v])
+                self.eta[sources], self.upmask[sources] = eta, upmask
+        else:
+            corr = torch.cat([c(coords[n:n + 1]) for n, c in enumerate(e.corr)])
+            net, delta, weight, sources, eta, upmask = self.net.update(e.net, self.inp[e.ii], corr, motion, e.ii)
+            self.eta[sources], self.upmask[sources] = eta, upmask
+        e.net, e.target = net, coords + delta
+        e.weight = mask_weights(weight, self.cells, e.ii)
+        self.stats["update_calls"] += 1
+        self.stats["ba_masked_cells"] = int(self.cells[e.ii].sum())
+        if t0 is None:
+            t0 = max(1, int(e.ii.min()) + 1)
+        ii, jj, target, wts = e.ii, e.jj, e.target, e.weight
+        if self.inactive is not None and len(self.inactive.ii):
+            m = (self.inactive.ii >= t0 - 3) & (self.inactive.jj >= t0 - 3)
+            ii, jj = torch.cat([self.inactive.ii[m], ii]), torch.cat([self.inactive.jj[m], jj])
+            target = torch.cat([self.inactive.target[m], target])
+            wts = torch.cat([self.inactive.weight[m], wts])
+        self.poses, self.disps = bundle_adjust(self.poses, self.disps, K, target, wts, self.eta, ii, jj, t0=t0,
+                                               t1=t1, iters=ba_iters, lm=lm, ep=ep)
+        e.age += 1
+
+    # -- stages ---------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def frontend(self):
+        o = self.opt
+        if not self.initialized:
+            if self.count < o.warmup:
+                return
+            t = self.count
+            self.add_edges(*zip(*[(i, j) for i in range(t) for j in range(t) if i != j and abs(i - j) <= 3]))
+            for _ in range(8):
+                self.update(t0=1, ba_iters=o.frontend_ba_iters)
+            self.proximity_edges(0, 0, rad=2, nms=2, thresh=o.frontend_thresh)
+            for _ in range(8):
+                self.update(t0=1, ba_iters=o.frontend_ba_iters)
+            self.initialized = True
+            self.retire_edges(self.edges.ii < o.warmup - 4)
+            return
+        if self.edges is not None and len(self.edges.ii):
+            self.retire_edges(self.edges.age > o.max_age)
+        t = self.count
+        self.proximity_edges(max(t - 5, 0), max(t - o.frontend_window, 0), rad=o.frontend_radius,
+                             nms=o.frontend_nms, thresh=o.frontend_thresh)
+        for _ in range(4):
+            self.update(ba_iters=o.frontend_ba_iters)
+        if t >= 4 and float(self.distance([t - 3], [t - 2])) < o.keyframe_thresh:
+            self._remove_keyframe(t - 2)
+        else:
+            for _ in range(2):
+                self.update(ba_iters=o.frontend_ba_iters)
+
+    @torch.no_grad()
+    def global_ba(self, steps: int):
+        """The backend: mean disparity normalised to 1, a fresh proximity graph over all keyframes,
+        on-the-fly correlation, `steps` update passes each followed by 2 BA iterations."""
+        o = self.opt
+        if self.count < 2:
+            return
+        s = float(self.disps.mean())
+        self.disps = self.disps / s
+        self.poses = torch.cat([self.poses[:, :3] * s, self.poses[:, 3:]], dim=-1)
+        self.edges = self.inactive = None
+        t = self.count
+        self.proximity_edges(0, 0, rad=o.backend_radius, nms=o.backend_nms, thresh=o.backend_thresh,
+                             max_edges=16 * t)
+        self.edges.corr = []
+        corr_fn = OnTheFlyCorr(self.fmaps)
+        for _ in range(steps):
+            self.update(t0=1, t1=t, ba_iters=2, lm=1e-5, ep=1e-2, low_memory=True, corr_fn=corr_fn)
+
+    def reprojection_error(self) -> float:
+        """TRAM's cal_err: mean |target - reprojection| over the final graph, 1/8-res pixels."""
+        e = self.edges
+        coords, _ = reproject(self.poses, self.disps, self.K8.expand(self.count, 4), e.ii, e.jj)
+        return float((e.target - coords).norm(dim=-1).mean())
+
+    @torch.no_grad()
+    def fill(self, images: torch.Tensor, chunk: int = 16) -> torch.Tensor:
+        """Poses of every frame: keyframe poses interpolated, then 6 motion-only passes per chunk of
+        16 frames with edges from the keyframes on either side (keyframe masks apply)."""
+        n = len(images)
+        ts = torch.tensor(self.tstamp)
+        out = torch.zeros(n, 7)
+        for start in range(0, n, chunk):
+            tt = torch.arange(start, min(start + chunk, n))
+            k0 = (torch.searchsorted(ts, tt, right=True) - 1).clamp(min=0)
+            k1 = torch.where(k0 < len(ts) - 1, k0 + 1, k0)
+            dt = (ts[k1] - ts[k0]).double() + 1e-3
+            frac = ((tt - ts[k0]).double() / dt).clamp(0, 1).to(self.poses.dtype)
+            P = lie.interpolate(self.poses[k0].cpu(), self.poses[k1].cpu(), frac)
+            out[tt] = self._refine_frames(images[tt], P.to(self.dev), k0, k1).cpu()
+        return out
+
+    def _refine_frames(self, images, P, k0, k1):
+        M, m = self.count, len(images)
+        feats = [self.encode(img)[0] for img in images]
+        fmaps = torch.cat([self.fmaps] + feats)
+        poses = torch.cat([self.poses, P])
+        disps = torch.cat([self.disps, torch.ones((m,) + self.disps.shape[1:], device=self.dev)])
+        cells = torch.cat([self.cells, torch.zeros((m,) + self.cells.shape[1:], dtype=torch.bool, device=self.dev)])
+        frames = torch.arange(M, M + m, device=self.dev)
+        ii = torch.cat([k0.to(self.dev), k1.to(self.dev)])
+        jj = torch.cat([frames, frames])
+        K = self.K8.expand(M + m, 4)
+        coords, _ = reproject(poses, disps, K, ii, jj)
+        net = self.hidden[ii].clone()
+        target = coords
+        corr = CorrPyramid(fmaps[ii], fmaps[jj])
+        grid = pixel_grid(*coords.shape[1:3], device=self.dev)
+        for _ in range(6):
+            coords = _sane(reproject(poses, disps, K, ii, jj)[0])
+            motion = torch.cat([coords - grid, target - coords], dim=-1).permute(0, 3, 1, 2)
+            net, delta, weight, _, _, _ = self.net.update(net, self.inp[ii], corr(coords), motion, ii)
+            target = coords + delta
+            weight = mask_weights(weight, cells, ii)
+            poses, _ = bundle_adjust(poses, disps, K, target, weight, None, ii, jj, t0=M, t1=M + m, iters=3,
+                                     motion_only=True)
+        return poses[M:]
+
+    def upsampled_depths(self) -> torch.Tensor:
+        """Keyframe disparities at the SLAM image size by the network's convex upsampling."""
+        return convex_upsample(self.disps, self.upmask)
+
+
+def run_slam(net: DroidNet, images: torch.Tensor, cells: torch.Tensor, K8: torch.Tensor,
+             options: SlamOptions | None = None, fill: bool = True):
+    """Tracks all frames; with fewer keyframes than the warmup the frontend never starts and only the
+    global BA runs, as in DROID."""
+    slam = DroidSLAM(net, K8, options)
+    with torch.no_grad():
+        for t in range(len(images)):
+            if slam.motion_filter(t, images[t], cells[t]):
+                slam.frontend()
+        for steps in slam.opt.backend_steps:
+            slam.global_ba(steps)
+    poses = slam.fill(images) if fill and slam.count > 1 else None
+    return slam, poses
+
+
+def load_droid(path, device: str = "cpu") -> DroidNet:
+    from ...models.checkpoint import checkpoint_spec, load_into, read_checkpoint
+
+    net = DroidNet()
+    load_into(net, checkpoint_spec("droid"), read_checkpoint(path), str(path))
+    return net.to(device).eval()
+
+
+def _score(net, images, cells, K8, options) -> tuple[int, float]:
+    short = SlamOptions(**{**options.__dict__, "frontend_window": 10, "frontend_thresh": 10.0,
+                           "upsample": False, "backend_steps": (12,)})
+    slam, _ = run_slam(net, images, cells, K8, short, fill=False)
+    err = slam.reprojection_error() if slam.count > 1 and slam.edges is not None else float("inf")
+    return slam.count, err
+
+
+def estimate(frames, masks=None, net: DroidNet | None = None, weights=None, intrinsics=None, focal=None,
+             options: SlamOptions | None = None, start: int = 0, depth_stride: int = 4) -> CameraEstimate:
+    """TRAM's camera: static test and focal search on every 10th frame (at most 50), then masked
+    DROID-SLAM on all frames. frames: BGR images; masks: person masks (non-zero = person) or None."""
+    t_start = time.perf_counter()
+    options = options or SlamOptions()
+    if net is None:
+        if weights is None:
+            raise ValueError("the paper camera backend needs droid.pth (weights=...) or a DroidNet")
+        net = load_droid(weights, options.device)
+    frames = list(frames)
+    images, cells, (H0, W0, h1, w1, H, W) = prepare(frames, masks, options.area)
+    sx, sy = w1 / W0, h1 / H0
+
+    def k8(K0):
+        return torch.tensor([K0[0] * sx, K0[1] * sy, K0[2] * sx, K0[3] * sy], dtype=torch.float32) / 8
+
+    if intrinsics is not None:
+        K0, source = np.asarray(intrinsics, float), "user"
+    elif focal is not None:
+        K0, source = np.array([focal, focal, W0 / 2, H0 / 2]), "user"
+    else:
+        K0, source = np.array([max(H0, W0)] * 2 + [W0 / 2, H0 / 2], float), "default"
+    sub = list(range(0, len(frames), 10))[:50]
+    count, err = _score(net, images[sub], cells[sub], k8(K0), options)
+    n = len(frames)
+    if count <= 1:
+        est = CameraEstimate(R=np.tile(np.eye(3), (n, 1, 1)), t=np.zeros((n, 3)), intrinsics=K0, valid=np.ones(n, bool),
+                             start=start, image_size=(W0, H0), static=True, focal_source=source, keyframes=[start])
+        est.warnings.append("static camera: DROID kept at most one keyframe; identity poses (as TRAM does)")
+        est.stats = {"seconds_total": time.perf_counter() - t_start}
+        return est
+    search = {}
+    if source == "default":
+        search[float(K0[0])] = err
+        for f in FOCAL_CANDIDATES:
+            search[float(f)] = _score(net, images[sub], cells[sub], k8([f, f, K0[2], K0[3]]), options)[1]
+        best = min(search, key=search.get)
+        K0 = np.array([best, best, K0[2], K0[3]])
+        source = "estimated:reprojection-search"
+    slam, poses = run_slam(net, images, cells, k8(K0), options)
+    G = poses.double()
+    cam = lie.inverse(G)                                    # camera-to-world
+    R = lie.quat_to_matrix(cam[:, 3:]).numpy()
+    t = cam[:, :3].numpy()
+    depths = []
+    if options.upsample:
+        up = slam.upsampled_depths().cpu()
+        ys, xs = np.mgrid[0:H:depth_stride, 0:W:depth_stride]
+        uv = np.stack([xs.ravel() / sx, ys.ravel() / sy], -1)
+        for k, f in enumerate(slam.tstamp):
+            disp = up[k].numpy()[ys.ravel(), xs.ravel()]
+            ok = disp > 0
+            depths.append((start + f, uv[ok], 1.0 / disp[ok]))
+    est = CameraEstimate(R=R, t=t, intrinsics=K0, valid=np.ones(n, bool), start=start, image_size=(W0, H0),
+                         focal_source=source, keyframes=[start + f for f in slam.tstamp], keyframe_depths=depths)
+    est.stats = {"keyframes": slam.count, "reprojection_error_px8": slam.reprojection_error(),
+                 "focal_search": search, "slam_size": (W, H), "seconds_total": time.perf_counter() - t_start}
+    return est
