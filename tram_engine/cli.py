@@ -134,7 +134,8 @@ def _cmd_reconstruct(args) -> int:
         raise ValueError(f"{output}: the output must end in .npz (result file) or .blend (Blender scene)")
     reporter = _reporter(args)
     options = ReconstructOptions(backend=args.backend, start=args.start, end=args.end or None, focal=args.focal,
-                                 height=args.height, device=args.device, precision=args.precision, models=args.models,
+                                 height=args.height, device=args.device, precision=args.precision,
+                                 depth_model=args.depth_model, models=args.models,
                                  cache_dir=args.cache)
     try:
         result = reconstruct(args.video, output, options, reporter=reporter)
@@ -178,12 +179,12 @@ def _cmd_models(args) -> int:
         print(json.dumps(rows, indent=2))
         return 0
     for row in rows:
-        state = "present" if row["present"] else "missing"
+        state = "present" if row["present"] else ("missing" if row["required"] else "optional")
         if row.get("checksum_ok") is False:
             state = "CHECKSUM MISMATCH"
-        print(f"{row['backend']:<6}{row['stage']:<8}{row['name']:<14}{state:<10}{row['path']}")
+        print(f"{row['backend']:<6}{row['stage']:<8}{row['name']:<23}{state:<10}{row['path']}")
         if not row["present"]:
-            print(f"{'':<28}get it from: {row['source']}")
+            print(f"{'':<37}get it from: {row['source']}")
     return 0
 
 
@@ -290,7 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's VIMO body "
                         "(needs vimo_checkpoint.pth.tar in the models folder)")
     p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
-                   help="paper backend: precision of the ViT backbone (bf16 on CPU, fp16/bf16 on CUDA)")
+                   help="paper backend: precision of the networks (bf16 on CPU, fp16/bf16 on CUDA)")
+    p.add_argument("--depth-model", default="zoedepth",
+                   choices=("zoedepth", "depth-anything-indoor", "depth-anything-outdoor", "none"),
+                   help="paper backend: metric depth for the scale (zoedepth = TRAM's ZoeD_N; depth-anything-* = "
+                        "Depth Anything V2 metric small, Apache-2.0, ~4x faster on CPU; none = scale from the person)")
     p.add_argument("--fps", type=float, help="frame rate of a frame folder (timestamps = index / fps)")
     p.add_argument("--pattern", help="glob for frame files in a folder, e.g. '*.color.jpg'")
     p.add_argument("--start", type=int, default=0)
@@ -305,7 +310,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's VIMO body "
                         "(needs vimo_checkpoint.pth.tar in the models folder)")
     p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
-                   help="paper backend: precision of the ViT backbone (bf16 on CPU, fp16/bf16 on CUDA)")
+                   help="paper backend: precision of the networks (bf16 on CPU, fp16/bf16 on CUDA)")
+    p.add_argument("--depth-model", default="zoedepth",
+                   choices=("zoedepth", "depth-anything-indoor", "depth-anything-outdoor", "none"),
+                   help="paper backend: metric depth for the scale (zoedepth = TRAM's ZoeD_N; depth-anything-* = "
+                        "Depth Anything V2 metric small, Apache-2.0, ~4x faster on CPU; none = scale from the person)")
     p.add_argument("--start", type=int, default=0, help="first video frame (0-based)")
     p.add_argument("--end", type=int, default=0, help="end frame, exclusive; 0 = to the end")
     p.add_argument("--focal", type=float, help="focal length in pixels, when known")
@@ -335,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     models_sub = p.add_subparsers(dest="models_command", metavar="SUBCOMMAND")
     check = models_sub.add_parser("check", help="compare a checkpoint file's keys and shapes with our modules")
     check.add_argument("file")
-    check.add_argument("--model", required=True, help="vimo, droid or zoedepth")
+    check.add_argument("--model", required=True, help="vimo, droid, zoedepth or depth-anything-v2-metric-small")
     check.add_argument("--json", action="store_true")
     check.set_defaults(func=_cmd_models_check)
 

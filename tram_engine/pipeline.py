@@ -48,7 +48,8 @@ class ReconstructOptions:
     focal: float | None = None
     height: float | None = None
     device: str = "auto"
-    precision: str = "fp32"          # paper body backbone: fp32, bf16 or fp16 (autocast)
+    precision: str = "fp32"          # paper networks: fp32, bf16 or fp16 (autocast)
+    depth_model: str = "zoedepth"    # paper metric scale: a tram_engine.depth model, or "none" (scale from people)
     models: str | None = None
     cache_dir: str | None = None
     min_detected_fraction: float = 0.2
@@ -122,7 +123,9 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         raise NoPersonError(f"{video}: a person was found in only {100 * detected:.0f}% of the frames "
                             "(too small, hidden or out of view)")
 
-    camera_stage = _Stage(cache, "camera", _key(people_stage.dir.name, options.focal, "lite"))
+    depth_key = ("depth", options.depth_model, _file_fingerprint(paper_files["depth"]), options.precision) \
+        if paper_files.get("depth") else ()
+    camera_stage = _Stage(cache, "camera", _key(people_stage.dir.name, options.focal, "lite", *depth_key))
     if camera_stage.done:
         camera = _load_camera(camera_stage.dir / "camera.npz")
     else:
@@ -133,6 +136,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         camera = estimate_camera((img for _, img in source.frames(start, end)), masks, focal=options.focal,
                                  reporter=reporter, start=start, workdir=str(folder / "work"))
         shutil.rmtree(folder / "work", ignore_errors=True)
+        if paper_files.get("depth") and not camera.static:
+            _depth_scale(camera, source, start, end, people, options, reporter)
         _save_camera(camera, folder / "camera.npz")
         camera_stage.finish()
 
@@ -165,7 +170,11 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
     R, C = camera.R.copy(), camera.t.copy()
     warnings = list(camera.warnings)
     scale_info = {"source": "none"}
-    if not camera.static:
+    if camera.scale_source.startswith("depth:"):
+        scale_info.update({"source": camera.scale_source, "scale": camera.scale,
+                           **{k: camera.stats[k] for k in ("depth_model", "depth_size", "keyframe_scales")
+                              if k in camera.stats}})
+    elif not camera.static:
         joints_cam = body.joints_cam()
         estimate, diag = scale_from_people(R[rows], C[rows], joints_cam, camera.gravity_aligned)
         scale_info.update(diag)
@@ -206,7 +215,7 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
                            focal_source=camera.focal_source),
         people=[person], take=video.stem, engine_version=__version__,
         backends={"video": "opencv", "people": "lite:blazepose-full", "camera": "lite:colmap",
-                  "scale": "lite:people", "body": body.backend, "world": "lite"},
+                  "scale": _scale_backend(scale_info["source"]), "body": body.backend, "world": "lite"},
         settings={k: v for k, v in asdict(options).items() if v is not None},
         warnings=warnings,
         extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info)},
@@ -252,17 +261,61 @@ def _save_body(body: BodyTrack, path: Path) -> None:
 
 
 def _paper_files(options: ReconstructOptions) -> dict:
-    """The paper backend's model files; a clear error naming what is missing and where it goes."""
+    """The paper backend's model files; one clear error naming every missing file and its source."""
+    from .depth.backends import DEPTH_MODELS
+
+    root = _models_root(options)
+    files = {"vimo": root / "vimo_checkpoint.pth.tar", "smpl": root / "smpl" / "SMPL_NEUTRAL.pkl", "depth": None}
+    missing = []
+    if not files["vimo"].is_file():
+        missing.append(f"VIMO's checkpoint at {files['vimo']} (TRAM release data/pretrain/vimo_checkpoint.pth.tar)")
+    if options.depth_model != "none":
+        if options.depth_model not in DEPTH_MODELS:
+            raise ValueError(f"unknown depth model {options.depth_model!r} "
+                             f"(available: {', '.join(DEPTH_MODELS)}, none)")
+        spec = DEPTH_MODELS[options.depth_model]
+        files["depth"] = root / spec.filename
+        if not files["depth"].is_file():
+            missing.append(f"the {spec.name} depth model at {files['depth']} ({spec.source}); "
+                           "or --depth-model none for the scale from the person")
+    if not files["smpl"].is_file():
+        files["smpl"] = None      # the checkpoint's own SMPL buffers are used, where it has them
+        if not missing:
+            from .body.paper import has_smpl_buffers
+
+            if not has_smpl_buffers(files["vimo"]):
+                missing.append(f"the SMPL model at {root / 'smpl' / 'SMPL_NEUTRAL.pkl'} (SMPL website, registration "
+                               f"required): {files['vimo'].name} carries no SMPL buffers")
+    if missing:
+        raise ValueError("--backend paper needs " + "; and ".join(missing) + ". `tram models` lists every file")
+    return files
+
+
+def _models_root(options: ReconstructOptions) -> Path:
     from .models import default_models_dir
 
-    root = Path(options.models) if options.models else default_models_dir()
-    files = {"vimo": root / "vimo_checkpoint.pth.tar", "smpl": root / "smpl" / "SMPL_NEUTRAL.pkl"}
-    if not files["vimo"].is_file():
-        raise ValueError(f"--backend paper needs VIMO's checkpoint at {files['vimo']} (TRAM release "
-                         "data/pretrain/vimo_checkpoint.pth.tar); `tram models` lists every file")
-    if not files["smpl"].is_file():
-        files["smpl"] = None      # the checkpoint's own SMPL buffers are used
-    return files
+    return Path(options.models) if options.models else default_models_dir()
+
+
+def _scale_backend(source: str) -> str:
+    if source.startswith("depth:"):
+        return "paper:" + source.split(":", 1)[1]
+    return "lite:people" if source != "none" else "none"
+
+
+def _depth_scale(camera, source, start, end, people, options, reporter) -> None:
+    """TRAM's metric scale: depth on the camera's keyframes, robustly aligned to the SLAM depth."""
+    from .body.paper import resolve_device
+    from .depth.backends import open_depth_backend
+    from .depth.camera_scale import scale_camera_from_depth
+
+    reporter.progress("scale", 0, 1, f"metric depth ({options.depth_model})")
+    device = resolve_device(options.device)
+    depth = open_depth_backend(options.depth_model, _models_root(options), device=str(device),
+                               bf16=options.precision == "bf16")
+    masks = [people.mask(i) for i in range(start, end)]
+    scale_camera_from_depth(camera, source.frames(start, end), masks, depth)
+    reporter.progress("scale", 1, 1, f"scale {camera.scale:.3f}")
 
 
 def _vimo_body(source, start, end, people, camera, files, options, reporter):

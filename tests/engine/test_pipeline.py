@@ -100,9 +100,12 @@ def test_paper_body_backend_reuses_the_other_stages(tennis_run, tmp_path):
     torch.manual_seed(0)
     torch.save({"model": VIMO(TINY).state_dict(), "tram_config": dataclasses.asdict(TINY)},
                models / "vimo_checkpoint.pth.tar")
+    with pytest.raises(ValueError, match="SMPL_NEUTRAL.pkl"):     # found before any stage runs
+        reconstruct(video, tmp_path / "shot.npz", ReconstructOptions(
+            backend="paper", models=str(models), cache_dir=str(cache), depth_model="none"))
     write_smpl_pkl(models / "smpl" / "SMPL_NEUTRAL.pkl", synthetic_smpl_arrays(np.random.default_rng(0)))
-    result = reconstruct(video, tmp_path / "shot.npz",
-                         ReconstructOptions(backend="paper", models=str(models), cache_dir=str(cache)))
+    result = reconstruct(video, tmp_path / "shot.npz", ReconstructOptions(
+        backend="paper", models=str(models), cache_dir=str(cache), depth_model="none"))
     person = result.people[0]
     assert result.backends["body"] == "paper:vimo" and person.body_model == "smpl"
     lite = load_result(out.with_suffix(".npz")).people[0]
@@ -113,6 +116,47 @@ def test_paper_body_backend_reuses_the_other_stages(tennis_run, tmp_path):
     added = set(after) - set(before)
     assert len(added) == 1 and added.pop().startswith("body")     # only the body stage ran
     assert all(after[name] == stamp for name, stamp in before.items())
+
+
+def test_paper_scale_comes_from_the_depth_model(tmp_path, monkeypatch):
+    """On a moving camera (rendered tiny walk-along) the camera stage runs the depth backend on its
+    keyframes and the person-based scale is skipped."""
+    import dataclasses
+
+    import torch
+
+    from helpers.synthetic import synthetic_smpl_arrays, write_smpl_pkl
+    from tram_engine.bench import SUITES, _scene
+    from tram_engine.body.vimo import TINY, VIMO
+    from tram_engine.depth import backends
+    from tram_engine.depth.base import DepthBackend
+    from tram_engine.pipeline import ReconstructOptions, reconstruct
+
+    class FlatDepth(DepthBackend):
+        """Not a model: every pixel 4 m away, enough to check the wiring."""
+        name = "flat"
+        calls = 0
+
+        def predict(self, images, frame_ids=None):
+            self.calls += len(images)
+            return np.full(images.shape[:3], 4.0, np.float32)
+
+    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
+    gt = _scene(SUITES["ci"][0])
+    flat = FlatDepth()
+    monkeypatch.setattr(backends, "open_depth_backend", lambda *a, **k: flat)
+    models = tmp_path / "models"
+    (models / "smpl").mkdir(parents=True)
+    torch.save({"model": VIMO(TINY).state_dict(), "tram_config": dataclasses.asdict(TINY)},
+               models / "vimo_checkpoint.pth.tar")
+    write_smpl_pkl(models / "smpl" / "SMPL_NEUTRAL.pkl", synthetic_smpl_arrays(np.random.default_rng(0)))
+    (models / "ZoeD_M12_N.pt").write_bytes(b"stand-in")
+    result = reconstruct(gt.video, tmp_path / "shot.npz", ReconstructOptions(backend="paper", models=str(models)))
+    assert not result.camera.static
+    assert result.camera.scale_source == "depth:flat" and result.backends["scale"] == "paper:flat"
+    scale = result.extra["scale"]
+    assert scale["depth_model"] == "flat" and flat.calls == len(scale["keyframe_scales"]) > 1   # keyframes only
+    assert result.camera.scale == pytest.approx(scale["scale"])
 
 
 def _texture_video(path: Path, frames=20):

@@ -33,6 +33,16 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
+def has_smpl_buffers(checkpoint: str | Path) -> bool:
+    """Whether a VIMO checkpoint carries SMPL's buffers; memory-maps the file, so it reads almost nothing."""
+    try:
+        obj = torch.load(checkpoint, map_location="cpu", weights_only=True, mmap=True)
+    except Exception:  # unreadable files get their clear error from the loader
+        return True
+    state = obj.get("model", {}) if isinstance(obj, dict) else {}
+    return "smpl.v_template" in state
+
+
 def load_models(checkpoint: str | Path, smpl_file: str | Path | None, device: torch.device,
                 config: VimoConfig | None = None):
     """VIMO and the SMPL layer: from the user's SMPL file when given, else the checkpoint's smpl.* buffers."""

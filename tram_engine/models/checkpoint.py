@@ -80,7 +80,8 @@ def _import_model_modules() -> None:
     # Each paper backend registers itself on import; importing them here keeps the CLI one call.
     import importlib
 
-    for module in ("tram_engine.body.vimo", "tram_engine.camera.droid", "tram_engine.depth.zoedepth"):
+    for module in ("tram_engine.body.vimo", "tram_engine.camera.droid", "tram_engine.depth.zoedepth",
+                   "tram_engine.depth.depth_anything"):
         try:
             importlib.import_module(module)
         except ModuleNotFoundError as exc:

@@ -28,7 +28,16 @@ MODEL_FILES = (
     ModelFile("paper", "scale", "zoedepth_n", "ZoeD_M12_N.pt", None,
               "ZoeDepth release v1.0 (ZoeD_M12_N.pt), downloaded by the user"),
     ModelFile("paper", "body", "smpl_neutral", "smpl/SMPL_NEUTRAL.pkl", None,
-              "SMPL website (registration required); also enables the SMPL mesh in Blender"),
+              "SMPL website (registration required); also enables the SMPL mesh in Blender. Optional: "
+              "without it VIMO's checkpoint supplies the SMPL buffers", required=False),
+    ModelFile("paper", "scale", "depth_anything_indoor",
+              "depth_anything_v2_metric_hypersim_vits.pth", None,
+              "Hugging Face depth-anything/Depth-Anything-V2-Metric-Hypersim-Small, Apache-2.0 "
+              "(--depth-model depth-anything-indoor)", required=False),
+    ModelFile("paper", "scale", "depth_anything_outdoor",
+              "depth_anything_v2_metric_vkitti_vits.pth", None,
+              "Hugging Face depth-anything/Depth-Anything-V2-Metric-VKITTI-Small, Apache-2.0 "
+              "(--depth-model depth-anything-outdoor)", required=False),
 )
 
 
@@ -55,7 +64,7 @@ def model_status(models_dir: str | Path | None = None, verify: bool = True) -> l
         path = root / spec.relpath
         present = path.is_file()
         row = {"backend": spec.backend, "stage": spec.stage, "name": spec.name, "path": str(path),
-               "present": present, "sha256_expected": spec.sha256, "source": spec.source}
+               "present": present, "required": spec.required, "sha256_expected": spec.sha256, "source": spec.source}
         if present and verify:
             actual = _sha256(path)
             row["sha256"] = actual
