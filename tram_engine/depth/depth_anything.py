@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..models.checkpoint import CheckpointSpec, load_into, read_checkpoint, register_checkpoint, state_dict_entry
+from ..models.checkpoint import CheckpointSpec, load_module, read_checkpoint, register_checkpoint, state_dict_entry
 from .base import DepthBackend, check_images, float32_region
 from .dpt import FusionBlock
 
@@ -231,13 +231,9 @@ def depth_anything_spec() -> CheckpointSpec:
 
 def load_depth_anything(path: str | Path, device: str | torch.device = "cpu", max_depth: float = 20.0,
                         cfg: DAConfig | None = None) -> DepthAnythingV2Metric:
-    obj = read_checkpoint(path)
     cfg = cfg or DAConfig(max_depth=max_depth)
-    with torch.device("meta"):
-        model = DepthAnythingV2Metric(cfg)
-    model = model.to_empty(device=device)   # every tensor is overwritten by the strict load below
-    load_into(model, depth_anything_spec(), obj, source=str(path))
-    return model.eval()
+    return load_module(lambda: DepthAnythingV2Metric(cfg), depth_anything_spec(), read_checkpoint(path), str(path),
+                       device)
 
 
 class DepthAnythingBackend(DepthBackend):

@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..models.checkpoint import CheckpointSpec, load_into, read_checkpoint, register_checkpoint, state_dict_entry
+from ..models.checkpoint import CheckpointSpec, load_module, read_checkpoint, register_checkpoint, state_dict_entry
 from .base import DepthBackend, check_images, float32_region
 from .beit import BeitConfig, relative_position_index
 from .bins import Attractor, ConditionalLogBinomial, Projector, SeedBinRegressor
@@ -173,12 +173,7 @@ def zoedepth_spec() -> CheckpointSpec:
 def load_zoedepth(path: str | Path, device: str | torch.device = "cpu", cfg: ZoeConfig | None = None) -> ZoeDepthN:
     """The model (full size unless cfg says otherwise) with the file's weights; every key must
     match, or the error names each one."""
-    obj = read_checkpoint(path)
-    with torch.device("meta"):
-        model = ZoeDepthN(cfg)
-    model = model.to_empty(device=device)   # every tensor is overwritten by the strict load below
-    load_into(model, zoedepth_spec(), obj, source=str(path))
-    return model.eval()
+    return load_module(lambda: ZoeDepthN(cfg), zoedepth_spec(), read_checkpoint(path), str(path), device)
 
 
 class ZoeDepthBackend(DepthBackend):

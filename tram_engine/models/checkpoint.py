@@ -164,6 +164,16 @@ def load_into(module: torch.nn.Module, spec: CheckpointSpec, obj: object, source
     return report
 
 
+def load_module(build: Callable[[], torch.nn.Module], spec: CheckpointSpec, obj: object, source: str,
+                device: str | torch.device = "cpu") -> torch.nn.Module:
+    """Build on the meta device and take the file's tensors as parameters: no random init and no
+    second copy of a large model. Every persistent tensor must come from the file (checked)."""
+    with torch.device("meta"):
+        module = build()
+    load_into(module, spec, obj, source=source, assign=True)
+    return module.to(device).eval()
+
+
 def state_dict_entry(obj: object, entry: str | None, source: str = "checkpoint") -> dict:
     """The state_dict inside a checkpoint object: obj[entry] where the official loader reads one."""
     if entry is not None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from ...models.checkpoint import (CheckpointError, CheckpointSpec, load_into, read_checkpoint, register_checkpoint,
+from ...models.checkpoint import (CheckpointError, CheckpointSpec, load_module, read_checkpoint, register_checkpoint,
                                   state_dict_entry)
 from .model import PAPER, TINY, VIMO, VimoConfig, rot6d_to_matrix
 from .windows import run_cached, run_naive, window_schedule
@@ -34,10 +34,7 @@ def load_vimo(path: str | Path, device: str | torch.device = "cpu", config: Vimo
     obj = read_checkpoint(path)
     if config is None:
         config = config_from_checkpoint(obj, str(path))
-    with torch.device("meta"):
-        model = VIMO(config)
-    load_into(model, vimo_spec(config), obj, source=str(path), assign=True)
-    return model.to(device).eval(), _prepare(obj)
+    return load_module(lambda: VIMO(config), vimo_spec(config), obj, str(path), device), _prepare(obj)
 
 
 def config_from_checkpoint(obj, source: str) -> VimoConfig:
