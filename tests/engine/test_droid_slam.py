@@ -20,7 +20,7 @@ import torch
 from conftest import shared_data
 
 from tram_engine.camera.base import CameraEstimate
-from tram_engine.camera.droid import slam
+from tram_engine.camera.droid import lie, slam
 from tram_engine.camera.droid.net import DroidNet
 
 AREA = 64 * 128
@@ -135,3 +135,79 @@ def test_focal_search_and_estimate_outputs():
     known = slam.estimate(frames[:n], masks[:n], net=_net(3.0), focal=400.0,
                           options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)))
     assert known.focal_source == "user" and known.stats["focal_search"] == {} and known.intrinsics[0] == 400.0
+
+
+def _line_state(n=10):
+    """n keyframes 0.2 apart along x, unit disparity, fx/8 = 10: frame distance = 2 |i - j| px."""
+    s = slam.DroidSLAM(DroidNet().eval(), torch.tensor([10.0, 10.0, 6.0, 4.0]))
+    s.poses = lie.identity((n,))
+    s.poses[:, 0] = -0.2 * torch.arange(n)
+    s.disps = torch.ones(n, 8, 12)
+    s.fmaps, s.hidden, s.inp = (torch.randn(n, 128, 8, 12) for _ in range(3))
+    s.cells = torch.zeros(n, 8, 12, dtype=torch.bool)
+    s.eta, s.upmask = torch.zeros(n, 8, 12), torch.zeros(n, 576, 8, 12)
+    s.tstamp = list(range(0, 3 * n, 3))
+    return s
+
+
+def test_proximity_edges_neighbours_threshold_and_suppression():
+    s = _line_state()
+    assert torch.allclose(s.distance([0, 2], [3, 9]), torch.tensor([6.0, 14.0]))
+    s.proximity_edges(0, 0, rad=2, nms=1, thresh=7.0)
+    near = {(i, j) for i in range(10) for j in range(10) if 0 < abs(i - j) <= 3}
+    assert set(zip(s.edges.ii.tolist(), s.edges.jj.tolist())) == near
+    # a threshold above 8 px adds every 4-apart pair (both ways); none of them suppresses another
+    s = _line_state()
+    s.proximity_edges(0, 0, rad=2, nms=1, thresh=9.0)
+    got = set(zip(s.edges.ii.tolist(), s.edges.jj.tolist()))
+    assert got == near | {(i, j) for i in range(10) for j in range(10) if abs(i - j) == 4}
+    # an existing edge suppresses its neighbourhood: (9, 4) keeps (8, 4) and (9, 5) out; each chosen
+    # 4-apart pair suppresses the 5-apart pair next to it, so no 5-apart pair gets in at 11 px
+    s = _line_state()
+    s.add_edges([9], [4])
+    s.proximity_edges(0, 0, rad=2, nms=1, thresh=11.0)
+    got = set(zip(s.edges.ii.tolist(), s.edges.jj.tolist()))
+    four = {(i, j) for i in range(10) for j in range(10) if abs(i - j) == 4}
+    assert got == (near | four | {(9, 4)}) - {(8, 4), (4, 8), (9, 5), (5, 9)}
+
+
+def test_removing_a_keyframe_drops_its_edges_and_renumbers():
+    s = _line_state()
+    s.add_edges([0, 3, 5, 8], [3, 5, 8, 9])
+    s.retire_edges(s.edges.ii == 0)                     # (0 -> 3) becomes inactive
+    s._remove_keyframe(3)
+    assert s.count == 9 and s.tstamp == [0, 3, 6, 12, 15, 18, 21, 24, 27]
+    assert list(zip(s.edges.ii.tolist(), s.edges.jj.tolist())) == [(4, 7), (7, 8)]
+    assert len(s.inactive.ii) == 0
+    assert torch.allclose(s.poses[3, 0], torch.tensor(-0.8))
+
+
+def test_global_ba_normalises_mean_disparity_to_one():
+    s = _line_state(4)
+    s.disps = s.disps * 4.0
+    s.poses[:, :3] *= 0.25
+    before = s.distance([0], [3])
+    s.opt = slam.SlamOptions(backend_steps=(0,))
+    s.global_ba(0)
+    assert abs(float(s.disps.mean()) - 1.0) < 1e-6
+    assert torch.allclose(s.distance([0], [3]), before)  # the same scene, rescaled
+    assert len(s.edges.ii) > 0 and s.edges.corr == []
+
+
+def test_filler_interpolates_between_keyframes_and_holds_after_the_last():
+    """With a zero flow revision the targets are the current reprojections, so the motion-only BA
+    has nothing to correct: the filler's output is its SE(3) interpolation of the keyframe poses."""
+    s = _line_state(3)
+    s.net = _net(0.0)
+    s.tstamp = [0, 4, 8]
+    s.poses[2] = lie.compose(lie.exp(torch.tensor([0.0, 0.0, 0.0, 0.0, 0.2, 0.0])), s.poses[2])
+    images = torch.randint(0, 255, (11, 3, 64, 96), dtype=torch.uint8)
+    out = s.fill(images, chunk=5)
+    assert out.shape == (11, 7)
+    for k, t in enumerate(s.tstamp):
+        assert torch.allclose(lie.to_matrix(out[t]), lie.to_matrix(s.poses[k]), atol=1e-5)
+    mid = lie.interpolate(s.poses[1], s.poses[2], torch.tensor(0.5))
+    assert torch.allclose(lie.to_matrix(out[6]), lie.to_matrix(mid), atol=1e-4)
+    assert torch.allclose(out[1, 0], torch.tensor(-0.05), atol=1e-4)            # a quarter of the way
+    for t in (9, 10):                                                               # after the last keyframe
+        assert torch.allclose(lie.to_matrix(out[t]), lie.to_matrix(s.poses[2]), atol=1e-5)

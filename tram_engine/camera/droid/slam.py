@@ -110,7 +110,7 @@ class DroidSLAM:
         self.edges: _Edges | None = None
         self.inactive: _Edges | None = None
         self.initialized = False
-        self.stats = {"update_calls": 0, "ba_masked_cells": 0}
+        self.stats = {"update_calls": 0}
 
     # -- keyframe buffers ---------------------------------------------------------------------
 
@@ -297,7 +297,6 @@ class DroidSLAM:
         e.net, e.target = net, coords + delta
         e.weight = mask_weights(weight, self.cells, e.ii)
         self.stats["update_calls"] += 1
-        self.stats["ba_masked_cells"] = int(self.cells[e.ii].sum())
         if t0 is None:
             t0 = max(1, int(e.ii.min()) + 1)
         ii, jj, target, wts = e.ii, e.jj, e.target, e.weight
