@@ -173,3 +173,15 @@ def test_update_operator_shapes_ranges_and_per_source_aggregation():
         out = net.update(hidden[ii][perm], inp[ii][perm], corr[perm], motion[perm], ii[perm])
         ref = net.update(hidden[ii], inp[ii], corr, motion, ii)
     assert torch.allclose(out[4], ref[4], atol=1e-6)
+
+
+def test_load_droid_reads_the_file_and_names_it_when_missing(tmp_path):
+    from tram_engine.camera.droid.slam import load_droid
+
+    state = state_dict_from_manifest("droid")
+    path = write_checkpoint(tmp_path / "droid.pth", state, None)
+    net = load_droid(path)
+    assert not net.training and torch.equal(net.cnet.conv2.weight, state["module.cnet.conv2.weight"])
+    assert net.update.weight[2].weight.shape == (2, 128, 3, 3)
+    with pytest.raises(CheckpointError, match="nothing.pth"):
+        load_droid(tmp_path / "nothing.pth")

@@ -131,6 +131,24 @@ def test_focal_search_and_estimate_outputs():
     frame, uv, depth = est.keyframe_depths[0]
     assert frame == est.keyframes[0] and uv.shape == (len(depth), 2) and (depth > 0).all()
     assert uv[:, 0].max() < 320 and uv[:, 1].max() < 180
+    # scene points for the floor fit: keyframe samples off the person, in the estimate's own world
+    assert est.points.ndim == 2 and est.points.shape[1] == 3 and np.isfinite(est.points).all()
+    assert 0 < len(est.points) < sum(len(d) for _, _, d in est.keyframe_depths)   # person samples left out
+    fx, fy, cx, cy = est.intrinsics
+    f = frame - 100
+    cam = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], -1) * depth[:, None]
+    world = cam @ est.R[f].T + est.t[f]
+    gap = np.linalg.norm(world - est.points[0], axis=1).min()
+    assert gap <= 1e-6 * max(1.0, float(np.abs(est.points[0]).max()))
+    # the shared camera-stage steps accept it: gravity/floor alignment, then TRAM's depth scale
+    from tram_engine.camera.gravity import align_to_gravity
+    from tram_engine.camera.pipeline import apply_depth_scale
+
+    align_to_gravity(est)
+    assert np.isfinite(est.t).all() and np.isfinite(est.points).all()
+    depth_maps = {100 + int(k): d for k, d in zip(gt.keyframes, gt.depth) if k < n}
+    apply_depth_scale(est, depth_maps, masks[:n], "depth:ground-truth")
+    assert est.scale_source == "depth:ground-truth" and est.scale > 0
     # a known focal length skips the search
     known = slam.estimate(frames[:n], masks[:n], net=_net(3.0), focal=400.0,
                           options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)))

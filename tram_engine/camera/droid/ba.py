@@ -73,23 +73,24 @@ def bundle_adjust(poses: torch.Tensor, disps: torch.Tensor, K: torch.Tensor, tar
     if eta is None:
         eta = torch.zeros_like(disps)
     dev, dt = poses.device, poses.dtype
+    acc = torch.float32 if dev.type == "mps" else torch.float64    # the reduced system; MPS has no float64
     var_i, var_j = ii - t0, jj - t0
     free_i = (var_i >= 0) & (var_i < n)
     free_j = (var_j >= 0) & (var_j < n)
     sources = torch.unique(ii)
     for _ in range(iters):
         blocks, vi, vj, G, Cz, wz, _, _ = _normal_equations(poses, disps, K, targets, weights, ii, jj)
-        S = torch.zeros(n + 1, n + 1, 6, 6, dtype=torch.float64, device=dev)
-        y = torch.zeros(n + 1, 6, dtype=torch.float64, device=dev)
+        S = torch.zeros(n + 1, n + 1, 6, 6, dtype=acc, device=dev)
+        y = torch.zeros(n + 1, 6, dtype=acc, device=dev)
         # fixed poses go to the spare slot n, which is dropped before solving
         a = torch.where(free_i, var_i, n)
         b = torch.where(free_j, var_j, n)
-        S.index_put_((a, a), blocks["ii"].double(), accumulate=True)
-        S.index_put_((a, b), blocks["ij"].double(), accumulate=True)
-        S.index_put_((b, a), blocks["ij"].transpose(1, 2).double(), accumulate=True)
-        S.index_put_((b, b), blocks["jj"].double(), accumulate=True)
-        y.index_add_(0, a, vi.double())
-        y.index_add_(0, b, vj.double())
+        S.index_put_((a, a), blocks["ii"].to(acc), accumulate=True)
+        S.index_put_((a, b), blocks["ij"].to(acc), accumulate=True)
+        S.index_put_((b, a), blocks["ij"].transpose(1, 2).to(acc), accumulate=True)
+        S.index_put_((b, b), blocks["jj"].to(acc), accumulate=True)
+        y.index_add_(0, a, vi.to(acc))
+        y.index_add_(0, b, vj.to(acc))
         C = torch.zeros(N, h * w, dtype=dt, device=dev).index_add_(0, ii, Cz)
         wzk = torch.zeros(N, h * w, dtype=dt, device=dev).index_add_(0, ii, wz)
         Q = 1.0 / (C + DEPTH_DAMPING * eta.reshape(N, -1) + DEPTH_EPS)
@@ -102,8 +103,8 @@ def bundle_adjust(poses: torch.Tensor, disps: torch.Tensor, K: torch.Tensor, tar
                 Gk = G[edges].permute(0, 2, 1).reshape(-1, h * w)          # (m*12, hw)
                 GQ = Gk * Q[k]
                 slots = (idx[edges][:, :, None] * 6 + torch.arange(6, device=dev)).reshape(-1)
-                S.index_put_((slots[:, None], slots[None, :]), -(GQ @ Gk.T).double(), accumulate=True)
-                y.index_put_((slots,), -(GQ @ wzk[k]).double(), accumulate=True)
+                S.index_put_((slots[:, None], slots[None, :]), -(GQ @ Gk.T).to(acc), accumulate=True)
+                y.index_put_((slots,), -(GQ @ wzk[k]).to(acc), accumulate=True)
         dx = _damped_solve(S[: 6 * n, : 6 * n], y[: 6 * n], lm, ep)
         dx_full = torch.cat([dx.to(dt).reshape(n, 6), torch.zeros(1, 6, dtype=dt, device=dev)])
         if not motion_only:

@@ -429,11 +429,10 @@ def run_slam(net: DroidNet, images: torch.Tensor, cells: torch.Tensor, K8: torch
 
 
 def load_droid(path, device: str = "cpu") -> DroidNet:
-    from ...models.checkpoint import checkpoint_spec, load_into, read_checkpoint
+    """DroidNet with the weights of `path` (droid.pth), loaded as TRAM loads them; errors name the file."""
+    from ...models.checkpoint import checkpoint_spec, load_module, read_checkpoint
 
-    net = DroidNet()
-    load_into(net, checkpoint_spec("droid"), read_checkpoint(path), str(path))
-    return net.to(device).eval()
+    return load_module(DroidNet, checkpoint_spec("droid"), read_checkpoint(path), str(path), device)
 
 
 def _score(net, images, cells, K8, options) -> tuple[int, float]:
@@ -442,6 +441,30 @@ def _score(net, images, cells, K8, options) -> tuple[int, float]:
     slam, _ = run_slam(net, images, cells, K8, short, fill=False)
     err = slam.reprojection_error() if slam.count > 1 and slam.edges is not None else float("inf")
     return slam.count, err
+
+
+def _keyframe_samples(slam: DroidSLAM, R, t, K_slam, cells, scale_xy, stride: int, start: int, max_points=20000):
+    """Upsampled keyframe depths on a `stride` pixel grid of the SLAM image: (frame, uv in source
+    pixels, depth) for the scale module, and the background samples as world points (for the floor)."""
+    up = slam.upsampled_depths().cpu().numpy()
+    H, W = up.shape[1:]
+    ys, xs = (a.ravel() for a in np.mgrid[0:H:stride, 0:W:stride])
+    uv = np.stack([xs / scale_xy[0], ys / scale_xy[1]], -1)
+    fx, fy, cx, cy = K_slam.tolist()
+    rays = np.stack([(xs - cx) / fx, (ys - cy) / fy, np.ones(len(xs))], -1)
+    depths, points = [], []
+    for k, f in enumerate(slam.tstamp):
+        disp = up[k][ys, xs]
+        ok = disp > 0
+        depth = 1.0 / disp[ok]
+        depths.append((start + f, uv[ok], depth))
+        background = ~cells[f].numpy()[ys // 8, xs // 8][ok]
+        cam = rays[ok][background] * depth[background][:, None]
+        points.append(cam @ R[f].T + t[f])
+    points = np.concatenate(points)
+    if len(points) > max_points:
+        points = points[np.linspace(0, len(points) - 1, max_points).astype(int)]
+    return depths, points
 
 
 def estimate(frames, masks=None, net: DroidNet | None = None, weights=None, intrinsics=None, focal=None,
@@ -489,17 +512,12 @@ def estimate(frames, masks=None, net: DroidNet | None = None, weights=None, intr
     cam = lie.inverse(G)                                    # camera-to-world
     R = lie.quat_to_matrix(cam[:, 3:]).numpy()
     t = cam[:, :3].numpy()
-    depths = []
+    depths, points = [], None
     if options.upsample:
-        up = slam.upsampled_depths().cpu()
-        ys, xs = np.mgrid[0:H:depth_stride, 0:W:depth_stride]
-        uv = np.stack([xs.ravel() / sx, ys.ravel() / sy], -1)
-        for k, f in enumerate(slam.tstamp):
-            disp = up[k].numpy()[ys.ravel(), xs.ravel()]
-            ok = disp > 0
-            depths.append((start + f, uv[ok], 1.0 / disp[ok]))
+        depths, points = _keyframe_samples(slam, R, t, k8(K0) * 8, cells, (sx, sy), depth_stride, start)
     est = CameraEstimate(R=R, t=t, intrinsics=K0, valid=np.ones(n, bool), start=start, image_size=(W0, H0),
-                         focal_source=source, keyframes=[start + f for f in slam.tstamp], keyframe_depths=depths)
+                         focal_source=source, keyframes=[start + f for f in slam.tstamp], points=points,
+                         keyframe_depths=depths)
     est.stats = {"keyframes": slam.count, "reprojection_error_px8": slam.reprojection_error(),
                  "focal_search": search, "slam_size": (W, H), "seconds_total": time.perf_counter() - t_start}
     return est
