@@ -136,3 +136,54 @@ def test_cli_camera_writes_tum(tmp_path, capsys):
     np.testing.assert_allclose(rows[:, 0], np.arange(40) / 30, atol=1e-6)
     np.testing.assert_allclose(np.linalg.norm(rows[:, 4:], axis=1), 1, atol=1e-6)
     assert main(["camera", str(root), "-o", str(out), "--intrinsics", "1,2"]) == 2
+
+
+class _FakeMap:
+    """Stands in for the keyframe map: each start's mapping converges to `converge(start)` with the
+    given reprojection error, and every call is recorded."""
+
+    class _Rec:
+        def __init__(self, focal, err, n):
+            self.cameras = {1: type("Cam", (), {"params": [focal, 160.5, 90.5]})()}
+            self.err, self.n = err, n
+
+        def num_reg_images(self):
+            return self.n
+
+        def compute_mean_reprojection_error(self):
+            return self.err
+
+    def __init__(self, converge):
+        self.converge, self.calls = converge, []
+
+    def map(self, K, refine_focal=False, seed=None, keyframes=None):
+        self.calls.append((K[0], keyframes))
+        focal, err = self.converge(K[0], keyframes)
+        return self._Rec(focal, err, len(keyframes) if keyframes is not None else 80)
+
+
+def test_focal_search_maps_a_matched_subset_and_stops_at_a_good_start():
+    from tram_engine.camera import lite
+
+    names = [f"{i:06d}.jpg" for i in range(0, 240, 3)]           # 80 keyframes
+    kmap = _FakeMap(lambda start, kf: (500.0 if kf is not None else 501.0, 0.3))
+    rec, focal, trials = lite.search_focal(kmap, (320, 180), names)
+    (first, subset), (final_start, final_kf) = kmap.calls          # one start was enough
+    assert first == pytest.approx(lite.FOCAL_STARTS[0] * 320)
+    assert len(subset) <= lite.SEARCH_KEYFRAMES and subset == names[::4]   # a power-of-two stride
+    assert final_kf is None and final_start == 500.0                # all keyframes, from the subset's focal
+    assert focal == 501.0 and len(trials) == 2
+
+
+def test_focal_search_goes_on_past_a_stalled_start():
+    from tram_engine.camera import lite
+
+    names = [f"{i:06d}.jpg" for i in range(40)]
+    stalled = lite.FOCAL_STARTS[0] * 320
+    kmap = _FakeMap(lambda start, kf: (0.7 * start, 1.1) if start == stalled else (400.0, 0.35))
+    _, focal, trials = lite.search_focal(kmap, (320, 180), names)
+    assert [t[0] for t in trials[:2]] == pytest.approx([stalled, lite.FOCAL_STARTS[1] * 320])
+    assert focal == 400.0
+    _, _, every = lite.search_focal(_FakeMap(lambda s, kf: (400.0, 0.35)), (320, 180), names, all_starts=True,
+                                    max_keyframes=None)
+    assert len(every) == len(lite.FOCAL_STARTS)                     # the benchmark's baseline: no early stop

@@ -32,6 +32,10 @@ PROCESS_WIDTH = 640          # frames are mapped at most this wide
 MASK_DILATION_PX = 4         # at the processing size
 MIN_PNP_POINTS = 12
 INIT_MIN_TRI_ANGLE_DEG = 4.0
+# The starts are tried on a spread-out subset of the keyframes (every k-th, at most this many), which
+# maps several times faster than all of them and sees the same parallax; the map of all keyframes
+# is then made once, refining the focal from the subset's value.
+SEARCH_KEYFRAMES = 30
 
 
 @dataclass
@@ -40,6 +44,8 @@ class LiteOptions:
     max_features: int = 4096
     overlap: int = 8
     search_focal: bool | None = None     # None: search when no focal length is given
+    search_keyframes: int | None = SEARCH_KEYFRAMES   # the focal search maps about this many keyframes (None: all)
+    search_all_starts: bool = False      # try every focal start even after a good one
     threads: int = 2
     seed: int = 0
 
@@ -84,7 +90,9 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         kmap = _KeyframeMap(pycolmap, work, images, small_masks, kf, K_small, options)
         focal_trials = []
         if search:
-            rec, f_small, focal_trials = search_focal(kmap, (grays[0].shape[1], grays[0].shape[0]))
+            rec, f_small, focal_trials = search_focal(kmap, (grays[0].shape[1], grays[0].shape[0]),
+                                                      [images[f] for f in kf], options.search_keyframes,
+                                                      options.search_all_starts)
             if rec is not None:
                 reporter.progress("camera", 0, n, f"focal {f_small / scale:.0f} px")
         else:
@@ -215,12 +223,14 @@ class _KeyframeMap:
         mopt.use_gpu = False
         popt = pycolmap.SequentialPairingOptions()
         popt.overlap = options.overlap
+        popt.quadratic_overlap = True     # pairs at 1, 2, 4, 8... keyframes apart (the focal search relies on it)
         popt.loop_detection = False
         pycolmap.match_sequential(self.db, matching_options=mopt, pairing_options=popt, device=pycolmap.Device.cpu)
         self.runs = 0
 
-    def map(self, K_small, refine_focal: bool = False, seed: int | None = None):
-        """Incremental mapping with the camera set to K_small; the largest model or None."""
+    def map(self, K_small, refine_focal: bool = False, seed: int | None = None, keyframes=None):
+        """Incremental mapping with the camera set to K_small (of the given keyframe names only, when
+        given); the largest model or None."""
         pycolmap = self.pycolmap
         db = pycolmap.Database.open(str(self.db))
         try:
@@ -239,6 +249,8 @@ class _KeyframeMap:
         # Video keyframes are close together: accept a smaller angle for the initial pair than photo
         # collections need (COLMAP's default is 16 degrees).
         inc.mapper.init_min_tri_angle = INIT_MIN_TRI_ANGLE_DEG
+        if keyframes is not None:
+            inc.image_names = list(keyframes)
         out = self.work / f"sparse{self.runs}"
         self.runs += 1
         out.mkdir(parents=True, exist_ok=True)
@@ -249,25 +261,36 @@ class _KeyframeMap:
 
 
 # Starting focal lengths for the search, as multiples of max(W, H) (horizontal fields of view
-# from about 35 to 85 degrees).
-FOCAL_STARTS = (0.55, 0.8, 1.1, 1.5)
+# from about 35 to 85 degrees), the likeliest first: phone and action-camera video is near 1.1.
+FOCAL_STARTS = (1.1, 0.8, 1.5, 0.55)
 
 
-def search_focal(kmap: "_KeyframeMap", size_small):
+def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyframes: int | None = SEARCH_KEYFRAMES,
+                 all_starts: bool = False):
     """Focal length when none is given: bundle adjustment refines it, started from several values.
 
     TRAM searches candidates by reprojection error with each focal held fixed (tram-facts.md 1.5).
     With COLMAP, held-fixed candidates score unreliably (the mapper drops the observations a wrong
     focal cannot explain), but letting BA refine the focal from a few starts converges to the same
     value from any start near enough; a start that stalls ends with a clearly higher error. So: the
-    run that registers the most keyframes with the lowest reprojection error wins.
-    Returns (the winning reconstruction, its focal, the trials as (start, final, error)).
+    run that registers the most keyframes with the lowest reprojection error wins, and the search
+    stops at the first start that maps nearly every keyframe of the subset with a good error.
+    max_keyframes None searches on all keyframes; all_starts tries every start (the slower search
+    this one replaced, kept as the benchmark's baseline).
+    Returns (the reconstruction of all keyframes, its focal, the trials as (start, final, error)).
     """
     w, h = size_small
+    names = list(keyframe_names) if keyframe_names is not None else None
+    subset = None
+    if names is not None and max_keyframes is not None and len(names) > max_keyframes:
+        # A power of two: sequential matching pairs each keyframe with the next 1, 2, 4, 8... (COLMAP's
+        # quadratic overlap), so only such a stride keeps the subset's keyframes matched to each other.
+        stride = 2 ** int(np.ceil(np.log2(len(names) / max_keyframes)))
+        subset = names[::stride]
     trials, best, best_key = [], None, None
     for g in FOCAL_STARTS:
         start = g * max(w, h)
-        rec = kmap.map([start, start, w / 2.0, h / 2.0], refine_focal=True)
+        rec = kmap.map([start, start, w / 2.0, h / 2.0], refine_focal=True, keyframes=subset)
         if rec is None:
             trials.append((start, None, None))
             continue
@@ -277,9 +300,19 @@ def search_focal(kmap: "_KeyframeMap", size_small):
         key = (-rec.num_reg_images(), err)
         if best_key is None or key < best_key:
             best, best_key = (rec, focal), key
+        wanted = len(subset) if subset is not None else (len(names) if names is not None else 0)
+        if not all_starts and err <= DISTORTED_REPROJECTION_PX and rec.num_reg_images() >= 0.9 * wanted:
+            break
     if best is None:
         return None, None, trials
-    return best[0], best[1], trials
+    rec, focal = best
+    if subset is not None:
+        full = kmap.map([focal, focal, w / 2.0, h / 2.0], refine_focal=True)
+        if full is not None:
+            rec = full
+            focal = _pinhole_params(next(iter(rec.cameras.values())))[0]
+            trials.append((best[1], focal, rec.compute_mean_reprojection_error()))
+    return rec, focal, trials
 
 
 # A good video map reprojects to about 0.3 px here; a distorted one (a bad initial pair that
