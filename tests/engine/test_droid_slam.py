@@ -150,9 +150,19 @@ def test_focal_search_and_estimate_outputs():
     apply_depth_scale(est, depth_maps, masks[:n], "depth:ground-truth")
     assert est.scale_source == "depth:ground-truth" and est.scale > 0
     # a known focal length skips the search
-    known = slam.estimate(frames[:n], masks[:n], net=_net(3.0), focal=400.0,
+    class Record:
+        def __init__(self):
+            self.calls = []
+
+        def progress(self, stage, done, total, message=""):
+            self.calls.append((stage, done, total, message))
+
+    record = Record()
+    known = slam.estimate(frames[:n], masks[:n], net=_net(3.0), focal=400.0, reporter=record,
                           options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)))
     assert known.focal_source == "user" and known.stats["focal_search"] == {} and known.intrinsics[0] == 400.0
+    assert [c[1] for c in record.calls if c[3].startswith("tracking")] == list(range(1, n + 1))
+    assert record.calls[-1][:3] == ("camera", n, n) and not any("focal search" in c[3] for c in record.calls)
 
 
 def _line_state(n=10):

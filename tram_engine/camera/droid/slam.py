@@ -414,16 +414,21 @@ class DroidSLAM:
 
 
 def run_slam(net: DroidNet, images: torch.Tensor, cells: torch.Tensor, K8: torch.Tensor,
-             options: SlamOptions | None = None, fill: bool = True):
+             options: SlamOptions | None = None, fill: bool = True, reporter=None):
     """Tracks all frames; with fewer keyframes than the warmup the frontend never starts and only the
     global BA runs, as in DROID."""
     slam = DroidSLAM(net, K8, options)
+    n = len(images)
     with torch.no_grad():
-        for t in range(len(images)):
+        for t in range(n):
             if slam.motion_filter(t, images[t], cells[t]):
                 slam.frontend()
+            if reporter is not None:
+                reporter.progress("camera", t + 1, n, f"tracking: {slam.count} keyframes")
         for steps in slam.opt.backend_steps:
             slam.global_ba(steps)
+            if reporter is not None:
+                reporter.progress("camera", n, n, f"global bundle adjustment ({steps} steps)")
     poses = slam.fill(images) if fill and slam.count > 1 else None
     return slam, poses
 
@@ -468,7 +473,8 @@ def _keyframe_samples(slam: DroidSLAM, R, t, K_slam, cells, scale_xy, stride: in
 
 
 def estimate(frames, masks=None, net: DroidNet | None = None, weights=None, intrinsics=None, focal=None,
-             options: SlamOptions | None = None, start: int = 0, depth_stride: int = 4) -> CameraEstimate:
+             options: SlamOptions | None = None, start: int = 0, depth_stride: int = 4,
+             reporter=None) -> CameraEstimate:
     """TRAM's camera: static test and focal search on every 10th frame (at most 50), then masked
     DROID-SLAM on all frames. frames: BGR images; masks: person masks (non-zero = person) or None."""
     t_start = time.perf_counter()
@@ -491,6 +497,8 @@ def estimate(frames, masks=None, net: DroidNet | None = None, weights=None, intr
     else:
         K0, source = np.array([max(H0, W0)] * 2 + [W0 / 2, H0 / 2], float), "default"
     sub = list(range(0, len(frames), 10))[:50]
+    if reporter is not None:
+        reporter.progress("camera", 0, len(frames), "static-camera test")
     count, err = _score(net, images[sub], cells[sub], k8(K0), options)
     n = len(frames)
     if count <= 1:
@@ -503,11 +511,13 @@ def estimate(frames, masks=None, net: DroidNet | None = None, weights=None, intr
     if source == "default":
         search[float(K0[0])] = err
         for f in FOCAL_CANDIDATES:
+            if reporter is not None:
+                reporter.progress("camera", 0, len(frames), f"focal search: {f} px")
             search[float(f)] = _score(net, images[sub], cells[sub], k8([f, f, K0[2], K0[3]]), options)[1]
         best = min(search, key=search.get)
         K0 = np.array([best, best, K0[2], K0[3]])
         source = "estimated:reprojection-search"
-    slam, poses = run_slam(net, images, cells, k8(K0), options)
+    slam, poses = run_slam(net, images, cells, k8(K0), options, reporter=reporter)
     G = poses.double()
     cam = lie.inverse(G)                                    # camera-to-world
     R = lie.quat_to_matrix(cam[:, 3:]).numpy()
