@@ -4,7 +4,8 @@ Rendered scenes (tram synth) give camera, masks, depth and body ground truth; re
 ../shared/data gives a real camera (7-Scenes) and the golden TUM trajectory. Stages:
   camera    lite camera with the true masks and focal length (ATE Sim3, rotation error); with the
             scene's true depth on keyframes (ATE-S, scale error); without a focal length (focal
-            error); static detection; --baseline adds an unmasked run (what masking buys).
+            error); static detection; --baseline adds an unmasked run (what masking buys) and the
+            slower focal search this one replaced (4 starts on all keyframes).
   pipeline  `tram reconstruct` (lite) on the video: human world metrics, the pipeline's own camera
             (people-based scale), wall time and frames per second per stage.
 """
@@ -39,8 +40,11 @@ SUITES = {
     "ci": [Scene("tiny-walk", "walk-along", 48, 320, 180), Scene("tiny-static", "static", 48, 320, 180)],
     "default": [Scene("walk-along", "walk-along", 240, 640, 360), Scene("orbit", "orbit", 240, 640, 360),
                 Scene("static", "static", 120, 640, 360)],
+    # COLMAP's result varies from scene to scene: masked against unmasked over seeds, with a summary.
+    "masking": [Scene(f"walk-along-s{seed}", "walk-along", 240, 640, 360, seed) for seed in range(5)],
 }
-REAL = {"ci": ["tum-golden"], "default": ["tum-golden", "sevenscenes"]}
+REAL = {"ci": ["tum-golden"], "default": ["tum-golden", "sevenscenes"], "masking": []}
+FOCAL_SEARCH = {"ci": True, "default": True, "masking": False}
 
 
 class StageTimer:
@@ -76,8 +80,10 @@ def _masks(gt):
     return [(m > 0).astype(np.uint8) for m in gt.masks]
 
 
-def bench_camera(gt, baseline: bool) -> list[dict]:
-    from .camera import estimate_camera
+def bench_camera(gt, baseline: bool, focal_search: bool = True) -> list[dict]:
+    from .camera import estimate_camera, lite
+    from .camera.gravity import align_to_gravity
+    from .camera.lite import LiteOptions
     from .camera.pipeline import apply_depth_scale
 
     frames = _frames(gt.video)
@@ -91,7 +97,7 @@ def bench_camera(gt, baseline: bool) -> list[dict]:
         seconds = time.perf_counter() - t0
         row = {"stage": f"camera:{label}", "frames": len(frames), "seconds": seconds,
                "fps": len(frames) / seconds, "static": est.static,
-               "registered": float(est.valid.mean())}
+               "registered": float(est.valid.mean()), **_step_times(est)}
         if not est.static:
             row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
             row["rre_deg"] = relative_rotation_error(est.R, gt.cam_R)["mean"]
@@ -101,12 +107,49 @@ def bench_camera(gt, baseline: bool) -> list[dict]:
                 row["ate_s_m"] = ate_s(est.t, gt.cam_T)["rmse"]
                 row["scale_error_pct"] = scale_error_percent(est.t, gt.cam_T)
         rows.append(row)
-    t0 = time.perf_counter()
-    est = estimate_camera(frames, _masks(gt))
-    rows.append({"stage": "camera:focal-search", "frames": len(frames), "seconds": time.perf_counter() - t0,
-                 "focal_error_pct": 100 * abs(est.intrinsics[0] / K[0, 0] - 1) if not est.static else None,
-                 "static": est.static})
+    if not focal_search:
+        return rows
+    searches = [("camera:focal-search", None)]
+    if baseline:
+        searches.append(("camera:focal-search-all", LiteOptions(search_keyframes=None, search_all_starts=True)))
+    for label, options in searches:
+        t0 = time.perf_counter()
+        est = lite.estimate(frames, _masks(gt), options=options)
+        align_to_gravity(est)            # what estimate_camera adds, so both rows time the same work
+        seconds = time.perf_counter() - t0
+        row = {"stage": label, "frames": len(frames), "seconds": seconds, "fps": len(frames) / seconds,
+               "static": est.static, **_step_times(est)}
+        if not est.static:
+            row["focal_error_pct"] = 100 * abs(est.intrinsics[0] / K[0, 0] - 1)
+            row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
+            row["focal_maps"] = len(est.stats["focal_trials"])
+        rows.append(row)
     return rows
+
+
+def _step_times(est) -> dict:
+    """Seconds per camera step, as t_<step>_s (printed under the table)."""
+    names = {"seconds_prepare_select": "read+keyframes", "seconds_map": "map", "seconds_register": "register"}
+    return {f"t_{names[k]}_s": v for k, v in est.stats.items() if k in names}
+
+
+def masking_summary(rows: list[dict]) -> list[dict]:
+    """Per preset with several seeds: median and mean ATE of the masked and unmasked camera, and the
+    ratios (unmasked / masked) of those statistics; a single seed can go either way."""
+    out = []
+    presets = {}
+    for r in rows:
+        if r["stage"] in ("camera:masked", "camera:unmasked") and r.get("ate_m") is not None:
+            presets.setdefault(r["preset"], {}).setdefault(r["stage"], []).append(r["ate_m"])
+    for preset, runs in presets.items():
+        masked, unmasked = runs.get("camera:masked", []), runs.get("camera:unmasked", [])
+        if len(masked) < 2 or len(unmasked) != len(masked):
+            continue
+        for stat, fn in (("median", np.median), ("mean", np.mean)):
+            m, u = float(fn(masked)), float(fn(unmasked))
+            out.append({"scene": f"{preset} ({len(masked)} seeds)", "stage": f"camera {stat} masked / unmasked",
+                        "ate_m": m, "ate_unmasked_m": u, "unmasked_over_masked": u / m})
+    return out
 
 
 def bench_pipeline(gt) -> list[dict]:
@@ -186,13 +229,15 @@ def run_suite(suite: str, stages=("camera", "pipeline"), baseline: bool = False,
         gt = _scene(scene)
         for stage in stages:
             log(f"[bench] {scene.name}: {stage}")
-            fn = {"camera": lambda: bench_camera(gt, baseline), "pipeline": lambda: bench_pipeline(gt)}[stage]
+            fn = {"camera": lambda: bench_camera(gt, baseline, FOCAL_SEARCH[suite]),
+                  "pipeline": lambda: bench_pipeline(gt)}[stage]
             for row in fn():
-                rows.append({"scene": scene.name, **row})
+                rows.append({"scene": scene.name, "preset": scene.preset, **row})
     for name in REAL[suite]:
         log(f"[bench] {name}")
         for row in bench_real(name):
             rows.append({"scene": name, **row})
+    rows += masking_summary(rows)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     for row in rows:
         row.setdefault("peak_rss_mb", peak)
@@ -202,7 +247,8 @@ def run_suite(suite: str, stages=("camera", "pipeline"), baseline: bool = False,
 COLUMNS = [("scene", "{}"), ("stage", "{}"), ("frames", "{}"), ("fps", "{:.1f}"), ("ate_m", "{:.4f}"),
            ("ate_s_m", "{:.4f}"), ("scale_error_pct", "{:.1f}"), ("rre_deg", "{:.3f}"), ("focal_error_pct", "{:.1f}"),
            ("static", "{}"), ("detected", "{:.2f}"), ("w_mpjpe100_mm", "{:.0f}"), ("wa_mpjpe100_mm", "{:.0f}"),
-           ("rte_pct", "{:.2f}"), ("jitter_km_s3", "{:.1f}"), ("foot_sliding_mm", "{:.1f}")]
+           ("rte_pct", "{:.2f}"), ("jitter_km_s3", "{:.1f}"), ("foot_sliding_mm", "{:.1f}"),
+           ("focal_maps", "{}"), ("ate_unmasked_m", "{:.4f}"), ("unmasked_over_masked", "{:.1f}")]
 
 
 def format_table(rows: list[dict]) -> str:
@@ -215,7 +261,8 @@ def format_table(rows: list[dict]) -> str:
     timing = [r for r in rows if any(k.startswith("t_") for k in r)]
     for r in timing:
         parts = ", ".join(f"{k[2:-2]} {v:.1f} s" for k, v in r.items() if k.startswith("t_"))
-        lines.append(f"time per stage ({r['scene']}): {parts}")
+        where = r["scene"] if r["stage"] == "pipeline" else f"{r['scene']} {r['stage']}"
+        lines.append(f"time per stage ({where}): {parts}")
     if rows:
         lines.append(f"peak memory: {max(r.get('peak_rss_mb', 0) for r in rows):.0f} MB")
     return "\n".join(lines)

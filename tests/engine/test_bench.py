@@ -48,3 +48,17 @@ def test_stage_timer_spans():
     timer.progress("camera:read", 5, 10)
     assert set(timer.spans) == {"camera", "people"}
     assert timer.spans["camera"][1] >= timer.spans["camera"][0]
+
+
+def test_masking_summary_over_seeds():
+    from tram_engine.bench import masking_summary
+
+    ates = {"camera:masked": [0.002, 0.001, 0.004], "camera:unmasked": [0.002, 0.175, 0.002]}
+    rows = [{"scene": f"w{i}", "preset": "walk-along", "stage": stage, "ate_m": a[i]}
+            for stage, a in ates.items() for i in range(3)]
+    rows.append({"scene": "static", "preset": "static", "stage": "camera:masked", "ate_m": None})
+    median, mean = masking_summary(rows)
+    assert median["scene"] == "walk-along (3 seeds)" and median["stage"].startswith("camera median")
+    assert median["ate_m"] == pytest.approx(0.002) and median["unmasked_over_masked"] == pytest.approx(1.0)
+    assert mean["unmasked_over_masked"] == pytest.approx((0.179 / 3) / (0.007 / 3))
+    assert masking_summary(rows[:1] + rows[3:4]) == []              # one seed: no summary
