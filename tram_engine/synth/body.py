@@ -16,7 +16,7 @@ import numpy as np
 from ..skeleton import LEFT_FOOT_JOINTS, RIGHT_FOOT_JOINTS
 from .motion import TEMPLATE_HEIGHT
 
-MATERIALS = ("skin", "hair", "shirt", "trousers", "shoes", "eyes", "lips")
+MATERIALS = ("skin", "hair", "shirt", "trousers", "shoes", "eyes", "lips", "print", "trim")
 CONTACT_HEIGHT_M = 0.05
 CONTACT_SPEED_MS = 0.4
 
@@ -29,6 +29,15 @@ TROUSERS = ((0.12, 0.18, 0.36), (0.09, 0.09, 0.10), (0.56, 0.48, 0.34), (0.34, 0
 SHOES = ((0.93, 0.93, 0.93), (0.07, 0.07, 0.07), (0.36, 0.22, 0.12), (0.70, 0.10, 0.10))
 EYES = (0.04, 0.03, 0.03)
 LIPS = (0.66, 0.32, 0.32)
+PRINTS = ((0.96, 0.96, 0.94), (0.06, 0.06, 0.07), (0.95, 0.80, 0.20), (0.75, 0.10, 0.15), (0.15, 0.25, 0.65))
+MIN_PRINT_CONTRAST = 0.25     # in luma: SIFT sees grey levels, not hue
+# Print dots per part at template scale: (joint, child or None, dots, radius range in m). Torso
+# ellipsoids and the upper limbs carry the print; forearms, hands and the head stay plain.
+PRINT_LAYOUT = ((3, None, 10, (0.016, 0.028)), (6, None, 10, (0.016, 0.028)), (9, None, 14, (0.016, 0.028)),
+                (16, 18, 5, (0.012, 0.02)), (17, 19, 5, (0.012, 0.02)),
+                (0, None, 8, (0.016, 0.026)), (1, 4, 7, (0.016, 0.026)), (2, 5, 7, (0.016, 0.026)),
+                (4, 7, 4, (0.014, 0.022)), (5, 8, 4, (0.014, 0.022)))
+DOT_RAISE = 0.4               # a dot's centre sits this far (in its radius) outside the cloth
 
 
 @dataclass(frozen=True)
@@ -53,8 +62,9 @@ def _cap(joint, material, rest, child, r0, r1):
     return Part(joint, material, "capsule", (0.0, 0.0, 0.0), tuple(rest[child] - rest[joint]), r0, r1)
 
 
-def body_parts(rest_joints: np.ndarray, height: float) -> list[Part]:
-    """The mannequin for rest joints (24,3) of a person `height` metres tall."""
+def body_parts(rest_joints: np.ndarray, height: float, rng: np.random.Generator | None = None) -> list[Part]:
+    """The mannequin for rest joints (24,3) of a person `height` metres tall; with `rng`, its clothes
+    carry a print laid out by rng."""
     J = np.asarray(rest_joints, dtype=np.float64)
     k = height / TEMPLATE_HEIGHT
     parts = [
@@ -88,14 +98,53 @@ def body_parts(rest_joints: np.ndarray, height: float) -> list[Part]:
         (4, 7, 0.056, 0.042, "trousers"), (5, 8, 0.056, 0.042, "trousers"),
     ]
     scaled += [_cap(j, mat, J, c, r0 * k, r1 * k) for j, c, r0, r1, mat in limbs]
+    if rng is not None:
+        scaled += _print_dots(scaled, rng, k)
     return scaled
 
 
-def appearance(rng: np.random.Generator) -> dict:
-    """sRGB colour per material for one person."""
+def _print_dots(parts: list[Part], rng: np.random.Generator, k: float) -> list[Part]:
+    """Small spheres half out of the cloth of the parts named in PRINT_LAYOUT (shirt or trousers)."""
+    dots = []
+    for joint, child, count, (r_lo, r_hi) in PRINT_LAYOUT:
+        cloth = next(p for p in parts if p.joint == joint and p.material in ("shirt", "trousers")
+                     and (p.kind == "ellipsoid") == (child is None))
+        material = "print" if cloth.material == "shirt" else "trim"
+        for _ in range(count):
+            rho = k * rng.uniform(r_lo, r_hi)
+            if cloth.kind == "ellipsoid":
+                u = rng.normal(size=3)
+                u /= np.linalg.norm(u)
+                radii = np.asarray(cloth.radii)
+                point = np.asarray(cloth.p0) + radii * u
+                normal = u / radii
+            else:
+                p0, p1 = np.asarray(cloth.p0), np.asarray(cloth.p1)
+                axis = (p1 - p0) / np.linalg.norm(p1 - p0)
+                e1 = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+                e1 /= np.linalg.norm(e1)
+                t, phi = rng.uniform(0.15, 0.8), rng.uniform(0, 2 * np.pi)
+                normal = np.cos(phi) * e1 + np.sin(phi) * np.cross(axis, e1)
+                point = p0 + t * (p1 - p0) + (cloth.r0 + t * (cloth.r1 - cloth.r0)) * normal
+            centre = point + DOT_RAISE * rho * normal / np.linalg.norm(normal)
+            dots.append(_ell(joint, material, centre, (rho, rho, rho)))
+    return dots
+
+
+def appearance(rng: np.random.Generator, print_rng: np.random.Generator | None = None) -> dict:
+    """sRGB colour per material for one person; the print colours come from print_rng (default rng)."""
     pick = lambda palette: tuple(float(v) for v in palette[int(rng.integers(len(palette)))])
-    return {"skin": pick(SKIN), "hair": pick(HAIR), "shirt": pick(SHIRT), "trousers": pick(TROUSERS),
-            "shoes": pick(SHOES), "eyes": EYES, "lips": LIPS}
+    colours = {"skin": pick(SKIN), "hair": pick(HAIR), "shirt": pick(SHIRT), "trousers": pick(TROUSERS),
+               "shoes": pick(SHOES), "eyes": EYES, "lips": LIPS}
+    print_rng = print_rng or rng
+    for material, cloth in (("print", "shirt"), ("trim", "trousers")):
+        options = [c for c in PRINTS if abs(_luma(c) - _luma(colours[cloth])) >= MIN_PRINT_CONTRAST]
+        colours[material] = tuple(float(v) for v in options[int(print_rng.integers(len(options)))])
+    return colours
+
+
+def _luma(srgb) -> float:
+    return float(np.dot([0.299, 0.587, 0.114], srgb))
 
 
 def _lowest(part: Part, P: np.ndarray, G: np.ndarray) -> np.ndarray:

@@ -54,8 +54,9 @@ class ScenePlan:
 
 def build_plan(settings: SynthSettings, motion_path: str | Path) -> ScenePlan:
     s = settings
-    streams = [np.random.default_rng(seq) for seq in np.random.SeedSequence(s.seed).spawn(4)]
-    rng_people, rng_camera, rng_env, rng_look = streams
+    # A fifth stream for the clothes' print, so the other four draw what they drew before it existed.
+    streams = [np.random.default_rng(seq) for seq in np.random.SeedSequence(s.seed).spawn(5)]
+    rng_people, rng_camera, rng_env, rng_look, rng_print = streams
     clip = motion.load_amass(motion_path)
     yaw0 = rng_people.uniform(0, 2 * np.pi)
     people = []
@@ -66,12 +67,13 @@ def build_plan(settings: SynthSettings, motion_path: str | Path) -> ScenePlan:
                  + (rng_people.uniform(-0.5, 0.5, 2) if k else 0.0))
         R, t = motion.person_motion(clip, s.frames, s.fps, height, rng_people, yaw, start)
         rest = template_rest_joints(height)
-        parts = body.body_parts(rest, height)
+        parts = body.body_parts(rest, height, rng_print)
         joints, G = forward_kinematics(rest, R, t)
         t = t - [0.0, 0.0, body.lowest_point(parts, joints, G).min()]
         joints, G = forward_kinematics(rest, R, t)   # recomputed so the GT invariant holds bit for bit
         contacts = body.foot_contacts(parts, joints, G, s.fps)
-        people.append(PersonPlan(height, rest, R, t, joints, G, contacts, parts, body.appearance(rng_look)))
+        people.append(PersonPlan(height, rest, R, t, joints, G, contacts, parts,
+                                  body.appearance(rng_look, rng_print)))
     K = camera_paths.intrinsics(s.focal, s.width, s.height)
     roots = np.stack([p.joints[:, 0] for p in people])
     cam_R, cam_T = camera_paths.camera_track(s.preset, roots, people[0].height, K,
