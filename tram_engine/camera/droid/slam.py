@@ -110,6 +110,7 @@ class DroidSLAM:
         self.edges: _Edges | None = None
         self.inactive: _Edges | None = None
         self.initialized = False
+        self.next_state: tuple | None = None       # (pose (1,7), disparity) for the next keyframe
         self.stats = {"update_calls": 0}
 
     # -- keyframe buffers ---------------------------------------------------------------------
@@ -120,9 +121,12 @@ class DroidSLAM:
 
     def _append(self, t, fmap, hidden, inp, cells):
         h, w = fmap.shape[-2:]
-        pose = lie.identity((1,), device=self.dev) if self.poses is None else self.poses[-1:].clone()
-        disp = torch.ones(1, h, w, device=self.dev) if self.disps is None else \
-            torch.full((1, h, w), float(self.disps[-1].mean()), device=self.dev)
+        # DROID's buffers start at identity / disparity 1; once the frontend runs it presets the next
+        # slot to the last keyframe's pose and a mean disparity
+        pose = lie.identity((1,), device=self.dev)
+        disp = torch.ones(1, h, w, device=self.dev)
+        if self.next_state is not None:
+            pose, disp = self.next_state[0].clone(), disp * self.next_state[1]
         cat = (lambda a, b: b if a is None else torch.cat([a, b]))
         self.poses, self.disps = cat(self.poses, pose), cat(self.disps, disp)
         self.fmaps, self.hidden, self.inp = cat(self.fmaps, fmap), cat(self.hidden, hidden), cat(self.inp, inp)
@@ -325,6 +329,7 @@ class DroidSLAM:
             for _ in range(8):
                 self.update(t0=1, ba_iters=o.frontend_ba_iters)
             self.initialized = True
+            self.next_state = (self.poses[-1:], float(self.disps[-4:].mean()))
             self.retire_edges(self.edges.ii < o.warmup - 4)
             return
         if self.edges is not None and len(self.edges.ii):
@@ -339,6 +344,7 @@ class DroidSLAM:
         else:
             for _ in range(2):
                 self.update(ba_iters=o.frontend_ba_iters)
+        self.next_state = (self.poses[-1:], float(self.disps[-1].mean()))
 
     @torch.no_grad()
     def global_ba(self, steps: int):
