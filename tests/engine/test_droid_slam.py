@@ -175,6 +175,7 @@ def _line_state(n=10):
     s.cells = torch.zeros(n, 8, 12, dtype=torch.bool)
     s.eta, s.upmask = torch.zeros(n, 8, 12), torch.zeros(n, 576, 8, 12)
     s.tstamp = list(range(0, 3 * n, 3))
+    s.max_factors = 1000
     return s
 
 
@@ -197,6 +198,21 @@ def test_proximity_edges_neighbours_threshold_and_suppression():
     got = set(zip(s.edges.ii.tolist(), s.edges.jj.tolist()))
     four = {(i, j) for i in range(10) for j in range(10) if abs(i - j) == 4}
     assert got == (near | four | {(9, 4)}) - {(8, 4), (4, 8), (9, 5), (5, 9)}
+
+
+def test_edge_budget_stops_proposals_and_retires_edges_by_age():
+    s = _line_state()
+    s.max_factors = 48                 # the 48 neighbour edges of 10 keyframes fill the frontend's budget
+    s.proximity_edges(0, 0, rad=2, nms=1, thresh=9.0)
+    assert len(s.edges.ii) == 50       # one far pair gets in before the budget check stops the loop
+    s.edges.age = torch.arange(50)
+    s.add_edges([0, 9], [9, 0], remove=True)
+    # DROID's rule: positions whose age rank is >= 48 - 2 are retired, here the 4 oldest
+    assert len(s.edges.ii) == 48 and len(s.inactive.ii) == 4
+    assert s.inactive.age.tolist() == [46, 47, 48, 49]
+    s.add_edges([0], [9])              # already active: not added twice
+    s.add_edges(s.inactive.ii[:1], s.inactive.jj[:1])   # retired: not added again either
+    assert len(s.edges.ii) == 48
 
 
 def test_removing_a_keyframe_drops_its_edges_and_renumbers():

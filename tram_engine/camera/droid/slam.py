@@ -42,6 +42,7 @@ class SlamOptions:
     backend_nms: int = 3
     beta: float = 0.3
     max_age: int = 25
+    max_factors: int = 48                     # the frontend graph's edge budget
     frontend_ba_iters: int = 3
     backend_steps: tuple = (7, 12)
     upsample: bool = True
@@ -111,6 +112,8 @@ class DroidSLAM:
         self.inactive: _Edges | None = None
         self.initialized = False
         self.next_state: tuple | None = None       # (pose (1,7), disparity) for the next keyframe
+        self.max_factors = self.opt.max_factors
+        self.dense_corr = True                     # frontend: a stored volume per edge; global BA: on the fly
         self.stats = {"update_calls": 0}
 
     # -- keyframe buffers ---------------------------------------------------------------------
@@ -131,7 +134,7 @@ class DroidSLAM:
         self.poses, self.disps = cat(self.poses, pose), cat(self.disps, disp)
         self.fmaps, self.hidden, self.inp = cat(self.fmaps, fmap), cat(self.hidden, hidden), cat(self.inp, inp)
         self.cells = cat(self.cells, cells[None].to(self.dev))
-        self.eta = cat(self.eta, torch.zeros(1, h, w, device=self.dev))
+        self.eta = cat(self.eta, torch.full((1, h, w), 1e-6, device=self.dev))
         self.upmask = cat(self.upmask, torch.zeros(1, 576, h, w, device=self.dev))
         self.tstamp.append(t)
 
@@ -185,21 +188,31 @@ class DroidSLAM:
         return _Edges(e.ii[m], e.jj[m], net, e.target[m], e.weight[m], e.age[m],
                       [e.corr[i] for i in idx] if e.corr else [])
 
-    def _new_edges(self, ii, jj, with_corr=True) -> _Edges:
+    def _new_edges(self, ii, jj) -> _Edges:
         coords, _ = reproject(self.poses, self.disps, self.K8.expand(self.count, 4), ii, jj)
         corr = [CorrPyramid(self.fmaps[i:i + 1], self.fmaps[j:j + 1]) for i, j in zip(ii.tolist(), jj.tolist())] \
-            if with_corr else []
+            if self.dense_corr else []
         return _Edges(ii, jj, self.hidden[ii].clone(), coords, torch.zeros_like(coords),
                       torch.zeros(len(ii), dtype=torch.long, device=self.dev), corr)
 
-    def add_edges(self, ii, jj):
+    def add_edges(self, ii, jj, remove: bool = False):
+        """New edges (not already active or retired) start from the current reprojection, zero
+        weight and the source keyframe's context. With `remove`, edges beyond the budget are retired
+        first, selected as DROID does (a position mask built from the age ranking)."""
         ii, jj = torch.as_tensor(ii, device=self.dev).long(), torch.as_tensor(jj, device=self.dev).long()
-        if self.edges is not None and len(self.edges.ii):
-            have = set(zip(self.edges.ii.tolist(), self.edges.jj.tolist()))
-            keep = torch.tensor([(a, b) not in have for a, b in zip(ii.tolist(), jj.tolist())], dtype=torch.bool)
-            ii, jj = ii[keep], jj[keep]
+        have = set()
+        for e in (self.edges, self.inactive):
+            if e is not None:
+                have |= set(zip(e.ii.tolist(), e.jj.tolist()))
+        keep = torch.tensor([(a, b) not in have for a, b in zip(ii.tolist(), jj.tolist())], dtype=torch.bool,
+                            device=self.dev)
+        ii, jj = ii[keep], jj[keep]
         if len(ii) == 0:
             return
+        active = 0 if self.edges is None else len(self.edges.ii)
+        if remove and 0 < self.max_factors < active + len(ii):
+            rank = torch.argsort(self.edges.age)
+            self.retire_edges(rank >= self.max_factors - len(ii))
         new = self._new_edges(ii, jj)
         self.edges = new if self.edges is None else self._concat(self.edges, new)
 
@@ -222,21 +235,23 @@ class DroidSLAM:
                                    torch.cat([self.inactive.age, old.age]))
         self.edges = self._select(self.edges, ~m)
 
-    def distance(self, ii, jj) -> torch.Tensor:
+    def distance(self, ii, jj, beta: float | None = None) -> torch.Tensor:
         """Bidirectional mean induced flow between keyframes (DROID's frame distance)."""
         ii, jj = torch.as_tensor(ii, device=self.dev).long(), torch.as_tensor(jj, device=self.dev).long()
         K = self.K8.expand(self.count, 4)
-        return 0.5 * (frame_distance(self.poses, self.disps, K, ii, jj, self.opt.beta)
-                      + frame_distance(self.poses, self.disps, K, jj, ii, self.opt.beta))
+        beta = self.opt.beta if beta is None else beta
+        return 0.5 * (frame_distance(self.poses, self.disps, K, ii, jj, beta)
+                      + frame_distance(self.poses, self.disps, K, jj, ii, beta))
 
-    def proximity_edges(self, t0: int, t1: int, rad: int, nms: int, thresh: float, max_edges: int | None = None):
+    def proximity_edges(self, t0: int, t1: int, rad: int, nms: int, thresh: float, beta: float = 0.25,
+                        remove: bool = False):
         """DROID's edge proposal: temporal neighbours within `rad`, then the closest pairs (by frame
         distance below `thresh`) among keyframes i >= t0, j >= t1, with non-maximum suppression
         around every chosen or existing pair."""
         t = self.count
         ix, jx = torch.arange(t0, t), torch.arange(t1, t)
         ii, jj = (a.reshape(-1) for a in torch.meshgrid(ix, jx, indexing="ij"))
-        d = self.distance(ii, jj).cpu().clone() if len(ii) else torch.zeros(0)
+        d = self.distance(ii, jj, beta).cpu().clone() if len(ii) else torch.zeros(0)
         d[(ii - rad) < jj] = float("inf")
         d[d > 100] = float("inf")
         ncols = t - t1
@@ -263,14 +278,14 @@ class DroidSLAM:
         for k in torch.argsort(d).tolist():
             if d[k] > thresh:
                 break
-            if max_edges is not None and len(es) > max_edges:
+            if len(es) > self.max_factors:
                 break
             i, j = int(ii[k]), int(jj[k])
             es += [(i, j), (j, i)]
             suppress(i, j)
         if es:
             a, b = zip(*es)
-            self.add_edges(list(a), list(b))
+            self.add_edges(list(a), list(b), remove)
 
     def update(self, t0: int | None = None, t1: int | None = None, ba_iters: int = 3, lm=1e-4, ep=0.1,
                low_memory: bool = False, corr_fn=None):
@@ -336,7 +351,7 @@ class DroidSLAM:
             self.retire_edges(self.edges.age > o.max_age)
         t = self.count
         self.proximity_edges(max(t - 5, 0), max(t - o.frontend_window, 0), rad=o.frontend_radius,
-                             nms=o.frontend_nms, thresh=o.frontend_thresh)
+                             nms=o.frontend_nms, thresh=o.frontend_thresh, beta=o.beta, remove=True)
         for _ in range(4):
             self.update(ba_iters=o.frontend_ba_iters)
         if t >= 4 and float(self.distance([t - 3], [t - 2])) < o.keyframe_thresh:
@@ -358,9 +373,8 @@ class DroidSLAM:
         self.poses = torch.cat([self.poses[:, :3] * s, self.poses[:, 3:]], dim=-1)
         self.edges = self.inactive = None
         t = self.count
-        self.proximity_edges(0, 0, rad=o.backend_radius, nms=o.backend_nms, thresh=o.backend_thresh,
-                             max_edges=16 * t)
-        self.edges.corr = []
+        self.max_factors, self.dense_corr = 16 * t, False
+        self.proximity_edges(0, 0, rad=o.backend_radius, nms=o.backend_nms, thresh=o.backend_thresh, beta=o.beta)
         corr_fn = OnTheFlyCorr(self.fmaps)
         for _ in range(steps):
             self.update(t0=1, t1=t, ba_iters=2, lm=1e-5, ep=1e-2, low_memory=True, corr_fn=corr_fn)
