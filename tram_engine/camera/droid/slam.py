@@ -434,9 +434,10 @@ class DroidSLAM:
 
 
 def run_slam(net: DroidNet, images: torch.Tensor, cells: torch.Tensor, K8: torch.Tensor,
-             options: SlamOptions | None = None, fill: bool = True, reporter=None):
+             options: SlamOptions | None = None, fill: bool = True, reporter=None, fill_images=None):
     """Tracks all frames; with fewer keyframes than the warmup the frontend never starts and only the
-    global BA runs, as in DROID."""
+    global BA runs, as in DROID. The filler reads `fill_images` when given: TRAM re-reads the video
+    for it, so those frames are not blacked out (the keyframe confidence masks still apply)."""
     slam = DroidSLAM(net, K8, options)
     n = len(images)
     with torch.no_grad():
@@ -449,7 +450,7 @@ def run_slam(net: DroidNet, images: torch.Tensor, cells: torch.Tensor, K8: torch
             slam.global_ba(steps)
             if reporter is not None:
                 reporter.progress("camera", n, n, f"global bundle adjustment ({steps} steps)")
-    poses = slam.fill(images) if fill and slam.count > 1 else None
+    poses = slam.fill(images if fill_images is None else fill_images) if fill and slam.count > 1 else None
     return slam, poses
 
 
@@ -537,7 +538,8 @@ def estimate(frames, masks=None, net: DroidNet | None = None, weights=None, intr
         best = min(search, key=search.get)
         K0 = np.array([best, best, K0[2], K0[3]])
         source = "estimated:reprojection-search"
-    slam, poses = run_slam(net, images, cells, k8(K0), options, reporter=reporter)
+    slam, poses = run_slam(net, images, cells, k8(K0), options, reporter=reporter,
+                           fill_images=prepare(frames, None, options.area)[0])
     G = poses.double()
     cam = lie.inverse(G)                                    # camera-to-world
     R = lie.quat_to_matrix(cam[:, 3:]).numpy()
