@@ -6,7 +6,7 @@ dense BA iterations over N keyframes. Each row runs in its own child process so 
 (growth of the resident set over the child's start) is its own. Random weights: the speed does not
 depend on them.
 
-    .venv/bin/python benchmarks/bench_droid.py [--device cpu|cuda|mps] [--edges 24] [--keyframes 8]
+    .venv/bin/python benchmarks/bench_droid.py [--device cpu|cuda|mps] [--edges 24] [--keyframes 8] [--threads N]
 """
 
 from __future__ import annotations
@@ -45,8 +45,11 @@ def _timed(fn, device, repeat):
     return (time.perf_counter() - t) / repeat
 
 
-def _case(name, device, edges, keyframes, repeat, queue):
+def _case(name, device, edges, keyframes, repeat, threads, queue):
     import torch
+
+    if threads:
+        torch.set_num_threads(threads)
 
     from tram_engine.camera.droid import lie
     from tram_engine.camera.droid.ba import bundle_adjust
@@ -103,14 +106,18 @@ def main(argv=None) -> int:
     p.add_argument("--edges", type=int, default=24)
     p.add_argument("--keyframes", type=int, default=8)
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
     args = p.parse_args(argv)
     import torch
 
+    if args.threads:
+        torch.set_num_threads(args.threads)
     ctx = mp.get_context("spawn")
     rows = {}
     for name in ("encoders", "update", "corr dense", "corr on-the-fly", "ba"):
         queue = ctx.Queue()
-        proc = ctx.Process(target=_case, args=(name, args.device, args.edges, args.keyframes, args.repeat, queue))
+        proc = ctx.Process(target=_case, args=(name, args.device, args.edges, args.keyframes, args.repeat,
+                                                   args.threads, queue))
         proc.start()
         rows[name] = queue.get()
         proc.join()

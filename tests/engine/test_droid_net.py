@@ -129,7 +129,7 @@ def test_correlation_lookup_matches_brute_force_and_on_the_fly_matches_dense():
     assert dense.shape == (2, 196, h, w)
     ref = _brute_force_lookup(fmaps[ii], fmaps[jj], coords)
     assert torch.allclose(dense, ref, atol=1e-10)
-    alt = OnTheFlyCorr(fmaps, chunk=37)(coords, ii, jj)
+    alt = OnTheFlyCorr(fmaps, chunk=1)(coords, ii, jj)
     assert torch.allclose(alt, dense, atol=1e-10)
 
 

@@ -165,9 +165,9 @@ def test_focal_search_and_estimate_outputs():
     assert record.calls[-1][:3] == ("camera", n, n) and not any("focal search" in c[3] for c in record.calls)
 
 
-def _line_state(n=10):
+def _line_state(n=10, options=None):
     """n keyframes 0.2 apart along x, unit disparity, fx/8 = 10: frame distance = 2 |i - j| px."""
-    s = slam.DroidSLAM(DroidNet().eval(), torch.tensor([10.0, 10.0, 6.0, 4.0]))
+    s = slam.DroidSLAM(DroidNet().eval(), torch.tensor([10.0, 10.0, 6.0, 4.0]), options)
     s.poses = lie.identity((n,))
     s.poses[:, 0] = -0.2 * torch.arange(n)
     s.disps = torch.ones(n, 8, 12)
@@ -255,3 +255,19 @@ def test_filler_interpolates_between_keyframes_and_holds_after_the_last():
     assert torch.allclose(out[1, 0], torch.tensor(-0.05), atol=1e-4)            # a quarter of the way
     for t in (9, 10):                                                               # after the last keyframe
         assert torch.allclose(lie.to_matrix(out[t]), lie.to_matrix(s.poses[2]), atol=1e-5)
+
+
+def test_low_memory_frontend_update_matches_the_stored_volumes():
+    states = []
+    for low in (False, True):
+        torch.manual_seed(3)
+        s = _line_state(5, slam.SlamOptions(low_memory=low))
+        s.add_edges([0, 1, 2, 3, 4, 2], [1, 2, 3, 4, 3, 0])
+        assert (len(s.edges.corr) == 6) != low
+        with torch.no_grad():
+            s.update(t0=1, ba_iters=1)
+        states.append(s)
+    a, b = states
+    assert torch.allclose(a.edges.target, b.edges.target, atol=1e-4)
+    assert torch.allclose(a.edges.weight, b.edges.weight, atol=1e-5)
+    assert torch.allclose(a.eta, b.eta, atol=1e-6) and torch.allclose(a.poses, b.poses, atol=1e-5)

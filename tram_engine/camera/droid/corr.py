@@ -5,9 +5,9 @@ Lookup semantics are DROID's sampler: at level l the coordinates are divided by 
 channel index is (x offset) * (2r+1) + (y offset), x outer.
 
 `CorrPyramid` stores the all-pairs volume (h*w x h*w per edge): fast, memory-hungry.
-`OnTheFlyCorr` stores only the pooled feature maps and correlates the sampled target features
-with the source features at lookup time. Correlation is linear in the target features and so is
-bilinear sampling, so pooling the features equals pooling the volume: both give the same numbers.
+`OnTheFlyCorr` stores only the feature maps and builds each edge's volume when it is looked up,
+a few edges at a time, then drops it: the same numbers in bounded memory. (DROID's CUDA "alt"
+kernel instead correlates only at the sampled points.)
 """
 
 from __future__ import annotations
@@ -68,32 +68,19 @@ class CorrPyramid:
 
 
 class OnTheFlyCorr:
-    """Same lookup as CorrPyramid from per-frame feature pyramids (the global BA's memory-light path).
+    """Same lookup as CorrPyramid without storing any volume (the global BA's memory-light path):
+    each call builds the volumes of `chunk` edges at a time, reads them and drops them, so memory
+    stays at a few edges' worth however many edges the graph has.
 
     fmaps: (N, C, h, w) one map per frame; edges pick source ii and target jj at lookup time."""
 
-    def __init__(self, fmaps: torch.Tensor, levels: int = LEVELS, radius: int = RADIUS, chunk: int = 4096):
-        self.radius = radius
-        self.chunk = chunk                          # source pixels per sampling batch
-        self.base = fmaps / 4.0
-        self.pyramid = [self.base]
-        for _ in range(levels - 1):
-            self.pyramid.append(F.avg_pool2d(self.pyramid[-1], 2, stride=2))
+    def __init__(self, fmaps: torch.Tensor, levels: int = LEVELS, radius: int = RADIUS, chunk: int = 2):
+        self.fmaps, self.levels, self.radius, self.chunk = fmaps, levels, radius, chunk
 
     def __call__(self, coords: torch.Tensor, ii: torch.Tensor, jj: torch.Tensor) -> torch.Tensor:
-        E, h, w, _ = coords.shape
-        rd = 2 * self.radius + 1
-        C = self.base.shape[1]
-        out = torch.empty(E, len(self.pyramid) * rd * rd, h, w, dtype=self.base.dtype, device=self.base.device)
-        for e in range(E):
-            src = self.base[ii[e]].reshape(C, h * w)
-            for level, fmap in enumerate(self.pyramid):
-                target = fmap[jj[e]][None]
-                h2, w2 = target.shape[-2:]
-                pts = _normalise(_window(coords[e].reshape(h * w, 2) / 2 ** level, self.radius), h2, w2)
-                for s in range(0, h * w, self.chunk):
-                    grid = pts[s:s + self.chunk].reshape(1, -1, rd * rd, 2)
-                    feats = F.grid_sample(target, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-                    corr = (feats[0] * src[:, s:s + self.chunk, None]).sum(0)          # (n, rd*rd)
-                    out[e, level * rd * rd:(level + 1) * rd * rd].view(rd * rd, h * w)[:, s:s + self.chunk] = corr.T
-        return out
+        parts = []
+        for s in range(0, len(ii), self.chunk):
+            sl = slice(s, s + self.chunk)
+            pyramid = CorrPyramid(self.fmaps[ii[sl]], self.fmaps[jj[sl]], self.levels, self.radius)
+            parts.append(pyramid(coords[sl]))
+        return torch.cat(parts)

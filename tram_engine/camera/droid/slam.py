@@ -46,6 +46,7 @@ class SlamOptions:
     frontend_ba_iters: int = 3
     backend_steps: tuple = (7, 12)
     upsample: bool = True
+    low_memory: bool = False                  # frontend without stored volumes (filler, global BA never store)
     area: int = SLAM_AREA                     # image area the frames are resized to (TRAM: 384 x 512)
     device: str = "cpu"
 
@@ -113,7 +114,8 @@ class DroidSLAM:
         self.initialized = False
         self.next_state: tuple | None = None       # (pose (1,7), disparity) for the next keyframe
         self.max_factors = self.opt.max_factors
-        self.dense_corr = True                     # frontend: a stored volume per edge; global BA: on the fly
+        # frontend: a stored volume per edge, as DROID; global BA, filler, low_memory: built per lookup
+        self.dense_corr = not self.opt.low_memory
         self.stats = {"update_calls": 0}
 
     # -- keyframe buffers ---------------------------------------------------------------------
@@ -296,6 +298,8 @@ class DroidSLAM:
         h, w = coords.shape[1:3]
         grid = pixel_grid(h, w, device=self.dev)
         motion = torch.cat([coords - grid, e.target - coords], dim=-1).permute(0, 3, 1, 2)
+        if corr_fn is None and not self.dense_corr:
+            corr_fn, low_memory = OnTheFlyCorr(self.fmaps), True
         if low_memory:
             # chunks of 8 source keyframes, so the per-source mean in GraphAgg stays whole
             net = torch.empty_like(e.net)
@@ -416,12 +420,12 @@ class DroidSLAM:
         coords, _ = reproject(poses, disps, K, ii, jj)
         net = self.hidden[ii].clone()
         target = coords
-        corr = CorrPyramid(fmaps[ii], fmaps[jj])
+        corr = OnTheFlyCorr(fmaps)
         grid = pixel_grid(*coords.shape[1:3], device=self.dev)
         for _ in range(6):
             coords = _sane(reproject(poses, disps, K, ii, jj)[0])
             motion = torch.cat([coords - grid, target - coords], dim=-1).permute(0, 3, 1, 2)
-            net, delta, weight, _, _, _ = self.net.update(net, self.inp[ii], corr(coords), motion, ii)
+            net, delta, weight, _, _, _ = self.net.update(net, self.inp[ii], corr(coords, ii, jj), motion, ii)
             target = coords + delta
             weight = mask_weights(weight, cells, ii)
             poses, _ = bundle_adjust(poses, disps, K, target, weight, None, ii, jj, t0=M, t1=M + m, iters=3,
