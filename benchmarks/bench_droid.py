@@ -1,8 +1,10 @@
 """Speed and memory of the torch DROID-SLAM pieces at TRAM's SLAM size (584x328, 1/8 grid 73x41).
 
-Rows: the two encoders per frame, one update-operator pass over E edges, the correlation lookup
-with the stored all-pairs pyramid (baseline) against the on-the-fly lookup the global BA uses, and
-dense BA iterations over N keyframes. Each row runs in its own child process so its peak memory
+Rows: the two encoders per frame, one update-operator pass over E edges, correlation for E edges
+(the baseline: building the all-pairs pyramids and reading them; reading already stored ones, as
+the frontend does on every pass after an edge's first; the on-the-fly lookup of the global BA and
+the filler, which builds and drops a few edges' volumes at a time), and dense BA iterations over
+N keyframes. Each row runs in its own child process so its peak memory
 (growth of the resident set over the child's start) is its own. Random weights: the speed does not
 depend on them.
 
@@ -81,6 +83,10 @@ def _case(name, device, edges, keyframes, repeat, threads, queue):
                 return CorrPyramid(fmaps[ii], fmaps[jj])(coords)
             sec = _timed(run, device, repeat)
             size, rate = f"{edges} edges", f"{edges / sec:.1f} edges/s"
+        elif name == "corr stored lookup":
+            stored = CorrPyramid(fmaps[ii], fmaps[jj])
+            sec = _timed(lambda: stored(coords), device, repeat)
+            size, rate = f"{edges} edges", f"{edges / sec:.1f} edges/s"
         elif name == "corr on-the-fly":
             alt = OnTheFlyCorr(fmaps)
             sec = _timed(lambda: alt(coords, ii, jj), device, repeat)
@@ -114,7 +120,7 @@ def main(argv=None) -> int:
         torch.set_num_threads(args.threads)
     ctx = mp.get_context("spawn")
     rows = {}
-    for name in ("encoders", "update", "corr dense", "corr on-the-fly", "ba"):
+    for name in ("encoders", "update", "corr dense", "corr stored lookup", "corr on-the-fly", "ba"):
         queue = ctx.Queue()
         proc = ctx.Process(target=_case, args=(name, args.device, args.edges, args.keyframes, args.repeat,
                                                    args.threads, queue))
