@@ -64,7 +64,7 @@ def prepare(frames, masks, area: int = SLAM_AREA):
     h1, w1, H, W = slam_size(H0, W0, area)
     images, cells = [], []
     for n, frame in enumerate(frames):
-        img = cv2.resize(frame, (w1, h1), interpolation=cv2.INTER_AREA)[:H, :W].copy()
+        img = cv2.resize(frame, (w1, h1))[:H, :W].copy()          # OpenCV's default (bilinear), as DROID's reader
         mask = None if masks is None else masks[n]
         if mask is not None:
             m = (np.asarray(mask) > 0).astype(np.float32)
