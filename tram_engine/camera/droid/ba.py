@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 
 from . import lie
-from .projective import reproject
+from .projective import BA_MIN_DEPTH, reproject
 
 WEIGHT_SCALE = 1e-3      # DROID's kernel scales the network confidences by this
 MIN_DISP = 1e-3          # disparity clamp after every step
@@ -22,7 +22,7 @@ DEPTH_EPS = 1e-7
 
 
 def _normal_equations(poses, disps, K, targets, weights, ii, jj):
-    coords, valid, Ji, Jj, Jz = reproject(poses, disps, K, ii, jj, jacobians=True)
+    coords, valid, Ji, Jj, Jz = reproject(poses, disps, K, ii, jj, jacobians=True, min_depth=BA_MIN_DEPTH)
     r = targets - coords
     # points behind the camera (or overflowing ones, from a bad start) contribute nothing
     valid = valid & torch.isfinite(r).all(-1) & torch.isfinite(Ji).all((-2, -1)) & torch.isfinite(Jj).all((-2, -1)) \

@@ -13,6 +13,7 @@ import torch
 from . import lie
 
 MIN_DEPTH = 0.2     # homogeneous z (target depth / source depth) below which a point does not count
+BA_MIN_DEPTH = 0.25  # the same cut in DROID's CUDA BA kernel
 
 
 def pixel_grid(h: int, w: int, dtype=torch.float32, device=None) -> torch.Tensor:
@@ -50,7 +51,7 @@ def relative(poses: torch.Tensor, ii: torch.Tensor, jj: torch.Tensor) -> torch.T
     return lie.compose(poses[jj], lie.inverse(poses[ii]))
 
 
-def reproject(poses, disps, K, ii, jj, jacobians: bool = False):
+def reproject(poses, disps, K, ii, jj, jacobians: bool = False, min_depth: float = MIN_DEPTH):
     """Coordinates in frame j of every pixel of frame i, per edge: (E, h, w, 2), valid (E, h, w).
 
     With `jacobians`, also Ji, Jj (E, h, w, 2, 6) w.r.t. left updates exp(xi) G of the two poses and
@@ -60,7 +61,7 @@ def reproject(poses, disps, K, ii, jj, jacobians: bool = False):
     T_ij = relative(poses, ii, jj)
     P_j = transform(T_ij, P_i)
     coords = project(P_j, K[jj])
-    valid = (P_j[..., 2] > MIN_DEPTH)
+    valid = (P_j[..., 2] > min_depth)
     if not jacobians:
         return coords, valid
     Kj = K[jj]
