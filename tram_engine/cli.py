@@ -100,8 +100,21 @@ def _cmd_camera(args) -> int:
         if not depth:
             raise ValueError(f"{args.depth}: no depth file matches the frame names (e.g. {source.names[start]})")
     intrinsics = _parse_floats(args.intrinsics, 4, "--intrinsics") if args.intrinsics else None
+    weights = device = None
+    if args.backend == "paper":
+        from pathlib import Path
+
+        from .body.paper import resolve_device
+        from .models import default_models_dir
+
+        weights = (Path(args.models) if args.models else default_models_dir()) / "droid.pth"
+        if not weights.is_file():
+            raise ValueError(f"--backend paper needs DROID-SLAM's weights at {weights} (TRAM release "
+                             "data/pretrain/droid.pth)")
+        device = str(resolve_device(args.device))
     est = estimate_camera(frames, masks, intrinsics=intrinsics, focal=args.focal, depth_maps=depth,
-                          backend=args.backend, reporter=reporter, start=start, depth_source="depth:given")
+                          backend=args.backend, reporter=reporter, start=start, depth_source="depth:given",
+                          weights=weights, device=device)
     fps = source.fps
     stamps = (np.arange(start, end) / fps) if fps else np.arange(start, end, dtype=np.float64)
     write_tum(args.output, stamps, est.t, est.R)
@@ -135,7 +148,8 @@ def _cmd_reconstruct(args) -> int:
     reporter = _reporter(args)
     options = ReconstructOptions(backend=args.backend, start=args.start, end=args.end or None, focal=args.focal,
                                  height=args.height, device=args.device, precision=args.precision,
-                                 depth_model=args.depth_model, models=args.models,
+                                 depth_model=args.depth_model, camera_backend=args.camera_backend,
+                                 body_backend=args.body_backend, models=args.models,
                                  cache_dir=args.cache)
     try:
         result = reconstruct(args.video, output, options, reporter=reporter)
@@ -288,14 +302,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--masks", help="folder of person masks: one 8-bit PNG per frame, non-zero = person")
     p.add_argument("--depth", help="folder of metric depth per frame (16-bit PNG mm, or .npy metres): metric scale")
     p.add_argument("--backend", default="lite", choices=("lite", "paper"),
-                   help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's VIMO body "
-                        "(needs vimo_checkpoint.pth.tar in the models folder)")
-    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
-                   help="paper backend: precision of the networks (bf16 on CPU, fp16/bf16 on CUDA)")
-    p.add_argument("--depth-model", default="zoedepth",
-                   choices=("zoedepth", "depth-anything-indoor", "depth-anything-outdoor", "none"),
-                   help="paper backend: metric depth for the scale (zoedepth = TRAM's ZoeD_N; depth-anything-* = "
-                        "Depth Anything V2 metric small, Apache-2.0, ~4x faster on CPU; none = scale from the person)")
+                   help="lite: masked COLMAP SfM (no downloads); paper: TRAM's masked DROID-SLAM "
+                        "(needs droid.pth in the models folder; GPU recommended)")
+    p.add_argument("--models", help="models folder (paper backend)")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"))
     p.add_argument("--fps", type=float, help="frame rate of a frame folder (timestamps = index / fps)")
     p.add_argument("--pattern", help="glob for frame files in a folder, e.g. '*.color.jpg'")
     p.add_argument("--start", type=int, default=0)
@@ -307,14 +317,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("video")
     p.add_argument("-o", "--output", required=True, help="shot.npz (result file) or shot.blend (also writes shot.npz)")
     p.add_argument("--backend", default="lite", choices=("lite", "paper"),
-                   help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's VIMO body "
-                        "(needs vimo_checkpoint.pth.tar in the models folder)")
+                   help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's models: masked "
+                        "DROID-SLAM, metric depth, VIMO (see `tram models`)")
     p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
                    help="paper backend: precision of the networks (bf16 on CPU, fp16/bf16 on CUDA)")
     p.add_argument("--depth-model", default="zoedepth",
                    choices=("zoedepth", "depth-anything-indoor", "depth-anything-outdoor", "none"),
                    help="paper backend: metric depth for the scale (zoedepth = TRAM's ZoeD_N; depth-anything-* = "
                         "Depth Anything V2 metric small, Apache-2.0, ~4x faster on CPU; none = scale from the person)")
+    p.add_argument("--camera-backend", choices=("lite", "paper"),
+                   help="override --backend for the camera stage (e.g. --backend paper --camera-backend lite: "
+                        "VIMO and depth with the CPU-friendly COLMAP camera)")
+    p.add_argument("--body-backend", choices=("lite", "paper"), help="override --backend for the body stage")
     p.add_argument("--start", type=int, default=0, help="first video frame (0-based)")
     p.add_argument("--end", type=int, default=0, help="end frame, exclusive; 0 = to the end")
     p.add_argument("--focal", type=float, help="focal length in pixels, when known")

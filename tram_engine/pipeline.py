@@ -50,6 +50,11 @@ class ReconstructOptions:
     device: str = "auto"
     precision: str = "fp32"          # paper networks: fp32, bf16 or fp16 (autocast)
     depth_model: str = "zoedepth"    # paper metric scale: a tram_engine.depth model, or "none" (scale from people)
+    camera_backend: str | None = None   # per-stage override of `backend` (e.g. VIMO with the lite camera)
+    body_backend: str | None = None
+
+    def stage_backend(self, stage: str) -> str:
+        return {"camera": self.camera_backend, "body": self.body_backend}.get(stage) or self.backend
     models: str | None = None
     cache_dir: str | None = None
     min_detected_fraction: float = 0.2
@@ -90,9 +95,11 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
                 reporter=None) -> Result:
     options = options or ReconstructOptions()
     reporter = reporter or NullReporter()
-    if options.backend not in BACKENDS:
-        raise ValueError(f"backend {options.backend!r} is not known (available: {', '.join(BACKENDS)})")
-    paper_files = _paper_files(options) if options.backend == "paper" else {}
+    for name in (options.backend, options.camera_backend, options.body_backend):
+        if name is not None and name not in BACKENDS:
+            raise ValueError(f"backend {name!r} is not known (available: {', '.join(BACKENDS)})")
+    camera_backend, body_backend = options.stage_backend("camera"), options.stage_backend("body")
+    paper_files = _paper_files(options)
     video = Path(video)
     source = open_frames(video)
     start = options.start
@@ -125,7 +132,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
 
     depth_key = ("depth", options.depth_model, _file_fingerprint(paper_files["depth"]), options.precision) \
         if paper_files.get("depth") else ()
-    camera_stage = _Stage(cache, "camera", _key(people_stage.dir.name, options.focal, "lite", *depth_key))
+    camera_key = ("paper:droid", _file_fingerprint(paper_files["droid"])) if camera_backend == "paper" else ("lite",)
+    camera_stage = _Stage(cache, "camera", _key(people_stage.dir.name, options.focal, *camera_key, *depth_key))
     if camera_stage.done:
         camera = _load_camera(camera_stage.dir / "camera.npz")
     else:
@@ -133,22 +141,29 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
 
         folder = camera_stage.begin()
         masks = (people.mask(i) for i in range(start, end))
+        device = None
+        if camera_backend == "paper":
+            from .body.paper import resolve_device
+
+            device = str(resolve_device(options.device))
         camera = estimate_camera((img for _, img in source.frames(start, end)), masks, focal=options.focal,
-                                 reporter=reporter, start=start, workdir=str(folder / "work"))
+                                 reporter=reporter, start=start, workdir=str(folder / "work"),
+                                 backend=camera_backend, weights=paper_files.get("droid"),
+                                 device=device)
         shutil.rmtree(folder / "work", ignore_errors=True)
         if paper_files.get("depth") and not camera.static:
             _depth_scale(camera, source, start, end, people, options, reporter)
         _save_camera(camera, folder / "camera.npz")
         camera_stage.finish()
 
-    body_key = (options.height,) if options.backend == "lite" else (
+    body_key = (options.height,) if body_backend == "lite" else (
         "vimo", _file_fingerprint(paper_files["vimo"]), str(paper_files.get("smpl")), options.precision)
     body_stage = _Stage(cache, "body", _key(people_stage.dir.name, camera_stage.dir.name, *body_key))
     if body_stage.done:
         body = _load_body(body_stage.dir / "body.npz")
     else:
         folder = body_stage.begin()
-        if options.backend == "lite":
+        if body_backend == "lite":
             reporter.progress("body", 0, 1, "fitting the skeleton")
             body = fit_body(people, camera.intrinsics, height_m=options.height)
         else:
@@ -214,7 +229,8 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
                            scale=float(scale_info.get("scale", 1.0)), scale_source=scale_info["source"],
                            focal_source=camera.focal_source),
         people=[person], take=video.stem, engine_version=__version__,
-        backends={"video": "opencv", "people": "lite:blazepose-full", "camera": "lite:colmap",
+        backends={"video": "opencv", "people": "lite:blazepose-full",
+                  "camera": camera.stats.get("backend", "lite:colmap"),
                   "scale": _scale_backend(scale_info["source"]), "body": body.backend, "world": "lite"},
         settings={k: v for k, v in asdict(options).items() if v is not None},
         warnings=warnings,
@@ -261,15 +277,22 @@ def _save_body(body: BodyTrack, path: Path) -> None:
 
 
 def _paper_files(options: ReconstructOptions) -> dict:
-    """The paper backend's model files; one clear error naming every missing file and its source."""
+    """The model files of the stages that run the paper backend; one clear error naming every
+    missing file and its source, before any stage runs."""
     from .depth.backends import DEPTH_MODELS
 
+    camera, body = options.stage_backend("camera") == "paper", options.stage_backend("body") == "paper"
+    if not (camera or body):
+        return {}
     root = _models_root(options)
-    files = {"vimo": root / "vimo_checkpoint.pth.tar", "smpl": root / "smpl" / "SMPL_NEUTRAL.pkl", "depth": None}
+    files = {"vimo": root / "vimo_checkpoint.pth.tar", "smpl": root / "smpl" / "SMPL_NEUTRAL.pkl", "depth": None,
+             "droid": root / "droid.pth"}
     missing = []
-    if not files["vimo"].is_file():
+    if camera and not files["droid"].is_file():
+        missing.append(f"DROID-SLAM's weights at {files['droid']} (TRAM release data/pretrain/droid.pth)")
+    if body and not files["vimo"].is_file():
         missing.append(f"VIMO's checkpoint at {files['vimo']} (TRAM release data/pretrain/vimo_checkpoint.pth.tar)")
-    if options.depth_model != "none":
+    if options.backend == "paper" and options.depth_model != "none":
         if options.depth_model not in DEPTH_MODELS:
             raise ValueError(f"unknown depth model {options.depth_model!r} "
                              f"(available: {', '.join(DEPTH_MODELS)}, none)")
@@ -280,7 +303,7 @@ def _paper_files(options: ReconstructOptions) -> dict:
                            "or --depth-model none for the scale from the person")
     if not files["smpl"].is_file():
         files["smpl"] = None      # the checkpoint's own SMPL buffers are used, where it has them
-        if not missing:
+        if body and not missing:
             from .body.paper import has_smpl_buffers
 
             if not has_smpl_buffers(files["vimo"]):

@@ -271,3 +271,19 @@ def test_low_memory_frontend_update_matches_the_stored_volumes():
     assert torch.allclose(a.edges.target, b.edges.target, atol=1e-4)
     assert torch.allclose(a.edges.weight, b.edges.weight, atol=1e-5)
     assert torch.allclose(a.eta, b.eta, atol=1e-6) and torch.allclose(a.poses, b.poses, atol=1e-5)
+
+
+def test_the_camera_stage_runs_droid_from_a_weights_file(tmp_path):
+    """`estimate_camera(backend="paper")` loads droid.pth as TRAM stores it (DDP prefix, 3-row heads)."""
+    from tram_engine.camera import estimate_camera
+
+    state = {f"module.{k}": v for k, v in _net(0.0).state_dict().items()}
+    for head in ("update.weight.2", "update.delta.2"):
+        for part in ("weight", "bias"):
+            key = f"module.{head}.{part}"
+            state[key] = torch.cat([state[key], state[key][:1]])      # the released file's extra row
+    torch.save(state, tmp_path / "droid.pth")
+    _, frames, masks = _tiny("static")
+    est = estimate_camera(frames, masks, backend="paper", weights=tmp_path / "droid.pth", device="cpu")
+    assert est.static and est.stats["backend"] == "paper:masked-droid-slam"
+    assert np.allclose(est.R, est.R[0]) and est.num_frames == len(frames)   # one pose, levelled by gravity

@@ -95,17 +95,17 @@ def test_paper_body_backend_reuses_the_other_stages(tennis_run, tmp_path):
     models = tmp_path / "models"
     with pytest.raises(ValueError, match="vimo_checkpoint.pth.tar"):
         reconstruct(video, tmp_path / "shot.npz", ReconstructOptions(backend="paper", models=str(models),
-                                                                      cache_dir=str(cache)))
+                                                                      cache_dir=str(cache), camera_backend="lite"))
     (models / "smpl").mkdir(parents=True)
     torch.manual_seed(0)
     torch.save({"model": VIMO(TINY).state_dict(), "tram_config": dataclasses.asdict(TINY)},
                models / "vimo_checkpoint.pth.tar")
     with pytest.raises(ValueError, match="SMPL_NEUTRAL.pkl"):     # found before any stage runs
         reconstruct(video, tmp_path / "shot.npz", ReconstructOptions(
-            backend="paper", models=str(models), cache_dir=str(cache), depth_model="none"))
+            backend="paper", models=str(models), cache_dir=str(cache), depth_model="none", camera_backend="lite"))
     write_smpl_pkl(models / "smpl" / "SMPL_NEUTRAL.pkl", synthetic_smpl_arrays(np.random.default_rng(0)))
     result = reconstruct(video, tmp_path / "shot.npz", ReconstructOptions(
-        backend="paper", models=str(models), cache_dir=str(cache), depth_model="none"))
+        backend="paper", models=str(models), cache_dir=str(cache), depth_model="none", camera_backend="lite"))
     person = result.people[0]
     assert result.backends["body"] == "paper:vimo" and person.body_model == "smpl"
     lite = load_result(out.with_suffix(".npz")).people[0]
@@ -151,7 +151,10 @@ def test_paper_scale_comes_from_the_depth_model(tmp_path, monkeypatch):
                models / "vimo_checkpoint.pth.tar")
     write_smpl_pkl(models / "smpl" / "SMPL_NEUTRAL.pkl", synthetic_smpl_arrays(np.random.default_rng(0)))
     (models / "ZoeD_M12_N.pt").write_bytes(b"stand-in")
-    result = reconstruct(gt.video, tmp_path / "shot.npz", ReconstructOptions(backend="paper", models=str(models)))
+    with pytest.raises(ValueError, match="droid.pth"):        # the whole paper backend needs DROID's weights
+        reconstruct(gt.video, tmp_path / "shot.npz", ReconstructOptions(backend="paper", models=str(models)))
+    result = reconstruct(gt.video, tmp_path / "shot.npz",
+                         ReconstructOptions(backend="paper", camera_backend="lite", models=str(models)))
     assert not result.camera.static
     assert result.camera.scale_source == "depth:flat" and result.backends["scale"] == "paper:flat"
     scale = result.extra["scale"]

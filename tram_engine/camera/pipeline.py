@@ -8,19 +8,33 @@ from ..scale import estimate_scale
 from .base import CameraEstimate
 from .gravity import align_to_gravity
 
-BACKENDS = ("lite",)
+BACKENDS = ("lite", "paper")
 
 
 def estimate_camera(frames, masks=None, intrinsics=None, focal=None, depth_maps=None, backend: str = "lite",
-                    reporter=None, workdir=None, start: int = 0, depth_source: str = "depth:given") -> CameraEstimate:
+                    reporter=None, workdir=None, start: int = 0, depth_source: str = "depth:given",
+                    weights=None, device: str | None = None) -> CameraEstimate:
     """frames: BGR images; masks: person masks per frame (non-zero = person) or None;
-    depth_maps: {frame index: metric depth (H,W) in metres, 0 = none} for the scale, or None."""
+    depth_maps: {frame index: metric depth (H,W) in metres, 0 = none} for the scale, or None.
+    backend "paper": TRAM's masked DROID-SLAM with `weights` (droid.pth) on `device`."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown camera backend {backend!r} (available: {', '.join(BACKENDS)})")
-    from . import lite
+    if backend == "paper":
+        from .droid.slam import SlamOptions
+        from .droid.slam import estimate as droid_estimate
 
-    est = lite.estimate(frames, masks, intrinsics=intrinsics, focal=focal, reporter=reporter, workdir=workdir,
-                        start=start)
+        if masks is not None:
+            masks = list(masks)
+        est = droid_estimate(frames, masks, weights=weights, intrinsics=intrinsics, focal=focal,
+                             options=SlamOptions(device=device or "cpu"), start=start, reporter=reporter)
+    else:
+        from . import lite
+
+        if masks is not None and depth_maps:
+            masks = list(masks)    # read twice: by the backend and by the scale
+        est = lite.estimate(frames, masks, intrinsics=intrinsics, focal=focal, reporter=reporter, workdir=workdir,
+                            start=start)
+    est.stats["backend"] = "paper:masked-droid-slam" if backend == "paper" else "lite:colmap"
     align_to_gravity(est)
     if depth_maps and not est.static:
         apply_depth_scale(est, depth_maps, masks, depth_source)
