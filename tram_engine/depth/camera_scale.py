@@ -4,18 +4,16 @@ against the SLAM keyframe depths (the camera pipeline's apply_depth_scale)."""
 
 from __future__ import annotations
 
-import math
-
 from ..camera.base import CameraEstimate
+from ..camera.droid.slam import slam_size
 from ..camera.pipeline import apply_depth_scale
 from .base import DepthBackend, keyframe_depth_maps
 
 
 def slam_image_size(width: int, height: int) -> tuple[int, int]:
-    """TRAM's DROID input size (tram-facts.md 1.4): area about 384x512, each side cut to a
-    multiple of 8. Any 16:9 video gives 584x328."""
-    s = math.sqrt(384 * 512 / (height * width))
-    return int(width * s) // 8 * 8, int(height * s) // 8 * 8
+    """(W, H) of TRAM's DROID input, where its depth runs too: any 16:9 video gives 584x328."""
+    _, _, H, W = slam_size(height, width)
+    return W, H
 
 
 def scale_camera_from_depth(est: CameraEstimate, frames, masks, backend: DepthBackend,
