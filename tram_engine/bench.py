@@ -40,8 +40,10 @@ SUITES = {
     "ci": [Scene("tiny-walk", "walk-along", 48, 320, 180), Scene("tiny-static", "static", 48, 320, 180)],
     "default": [Scene("walk-along", "walk-along", 240, 640, 360), Scene("orbit", "orbit", 240, 640, 360),
                 Scene("static", "static", 120, 640, 360)],
-    # COLMAP's result varies from scene to scene: masked against unmasked over seeds, with a summary.
-    "masking": [Scene(f"walk-along-s{seed}", "walk-along", 240, 640, 360, seed) for seed in range(5)],
+    # COLMAP's result varies from scene to scene: masked against unmasked over seeds, with a summary;
+    # close-follow puts the person at about twice walk-along's share of the frame.
+    "masking": [Scene(f"{preset}-s{seed}", preset, 240, 640, 360, seed)
+                for preset in ("walk-along", "close-follow") for seed in range(5)],
 }
 REAL = {"ci": ["tum-golden"], "default": ["tum-golden", "sevenscenes"], "masking": []}
 FOCAL_SEARCH = {"ci": True, "default": True, "masking": False}

@@ -108,7 +108,7 @@ def test_resample_keeps_native_frames_exactly():
     np.testing.assert_array_equal(out.trans, clip.trans[:400:4])
 
 
-@pytest.mark.parametrize("preset", ["walk-along", "orbit", "pan", "static", "long"])
+@pytest.mark.parametrize("preset", ["walk-along", "orbit", "pan", "static", "long", "close-follow"])
 def test_presets_frame_the_person(preset):
     s = SynthSettings(seed=5, preset=preset, frames=None if preset == "long" else 150)
     plan = build_plan(s, _motion_path())
@@ -119,7 +119,13 @@ def test_presets_frame_the_person(preset):
     assert 0.1 < person.contacts.mean() < 0.9
     uv = np.stack([_project(plan.K, plan.cam_R[f], plan.cam_T[f], joints[f]) for f in range(s.frames)])
     inside = (uv[..., 0] >= 0) & (uv[..., 0] < s.width) & (uv[..., 1] >= 0) & (uv[..., 1] < s.height)
-    assert inside.mean() > 0.97
+    if preset == "close-follow":
+        upper = [0, 1, 2, 3, 6, 9, 12, 13, 14, 15, 16, 17]        # the hips up stay in view
+        assert inside[:, upper].mean() > 0.97
+        box = np.ptp(np.clip(uv[..., 0], 0, s.width), axis=1) * np.ptp(np.clip(uv[..., 1], 0, s.height), axis=1)
+        assert np.median(box) / (s.width * s.height) > 0.15       # the joints' box: walk-along's is 10%
+    else:
+        assert inside.mean() > 0.97
     np.testing.assert_allclose(np.linalg.det(plan.cam_R), 1.0, atol=1e-9)
     travel = np.linalg.norm(np.diff(plan.cam_T, axis=0), axis=1).sum()
     if preset == "static":

@@ -15,6 +15,9 @@ default 58 deg horizontal field of view and 16:9 (a 1-2 m follow distance would 
   long        like walk-along, 15 % further away, with the viewing angle sweeping from behind-side
               round to front-side and back every 24 s; at its default 900 frames (30 s) the camera
               covers more than 20 m.
+  close-follow  walk-along at a 2.0-2.4 m follow distance, aimed at the hips: the person covers a
+              large share of the frame (their lower legs often leave it), as in handheld footage
+              taken walking just behind someone.
 """
 
 from __future__ import annotations
@@ -102,10 +105,14 @@ def camera_track(preset: str, roots: np.ndarray, stature: float, K: np.ndarray, 
     left = np.column_stack([-direction[:, 1], direction[:, 0]])
     side = float(rng.choice([-1.0, 1.0]))
 
-    if preset in ("walk-along", "long"):
+    if preset in ("walk-along", "long", "close-follow"):
         if preset == "walk-along":
             angle = np.full(n, np.radians(rng.uniform(25, 40)))
             d, eye_h = dist, rng.uniform(1.45, 1.65)
+        elif preset == "close-follow":
+            angle = np.full(n, np.radians(rng.uniform(15, 30)))
+            d, eye_h = rng.uniform(2.0, 2.4), rng.uniform(1.5, 1.65)
+            target[:, 2] = 0.6 * stature
         else:
             angle = np.radians(rng.uniform(30, 45) + 45 * (1 - np.cos(2 * np.pi * t / 24.0)))
             d, eye_h = 1.15 * dist, rng.uniform(1.5, 1.7)
