@@ -44,7 +44,7 @@ class LiteOptions:
     max_features: int = 4096
     overlap: int = 8
     search_focal: bool | None = None     # None: search when no focal length is given
-    search_keyframes: int | None = SEARCH_KEYFRAMES   # the focal search maps about this many keyframes (None: all)
+    search_keyframes: int | None = SEARCH_KEYFRAMES   # the focal search maps at most this many keyframes (None: all)
     search_all_starts: bool = False      # try every focal start even after a good one
     threads: int = 2
     seed: int = 0
