@@ -82,6 +82,54 @@ def _masks(gt):
     return [(m > 0).astype(np.uint8) for m in gt.masks]
 
 
+@dataclass(frozen=True)
+class PaperModels:
+    """Where `--backend paper` finds its files, and how it runs them."""
+    models: str
+    depth_model: str = "zoedepth"
+    device: str = "auto"
+    precision: str = "fp32"
+
+
+def bench_paper_camera(gt, paper: PaperModels) -> list[dict]:
+    """Masked DROID-SLAM with the released weights, scaled by the depth model; the ground-truth
+    depth scale of the same trajectory is the baseline row."""
+    from .body.paper import resolve_device
+    from .camera import estimate_camera
+    from .camera.pipeline import apply_depth_scale
+    from .depth.backends import open_depth_backend
+    from .depth.camera_scale import scale_camera_from_depth
+
+    device = str(resolve_device(paper.device))
+    frames, masks = _frames(gt.video), _masks(gt)
+    K = gt.K
+    t0 = time.perf_counter()
+    est = estimate_camera(frames, masks, intrinsics=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], backend="paper",
+                          weights=Path(paper.models) / "droid.pth", device=device)
+    seconds = time.perf_counter() - t0
+    row = {"stage": "camera:paper", "frames": len(frames), "seconds": seconds, "fps": len(frames) / seconds,
+           "static": est.static, "registered": float(est.valid.mean())}
+    rows = [row]
+    if est.static:
+        return rows
+    row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
+    row["rre_deg"] = relative_rotation_error(est.R, gt.cam_R)["mean"]
+    if paper.depth_model != "none":
+        import copy
+
+        truth = copy.deepcopy(est)
+        depth = open_depth_backend(paper.depth_model, paper.models, device=device, bf16=paper.precision == "bf16")
+        scale_camera_from_depth(est, enumerate(frames), masks, depth)
+        row.update(stage=f"camera:paper+{paper.depth_model}", ate_s_m=ate_s(est.t, gt.cam_T)["rmse"],
+                   scale_error_pct=scale_error_percent(est.t, gt.cam_T))
+        # apply_depth_scale looks the ground truth up at its own keyframes (every 10th frame)
+        apply_depth_scale(truth, {int(k): d for k, d in zip(gt.keyframes, gt.depth)}, masks, "depth:ground-truth")
+        rows.append({"stage": "camera:paper+gt-depth", "frames": len(frames), "ate_m": row["ate_m"],
+                     "ate_s_m": ate_s(truth.t, gt.cam_T)["rmse"],
+                     "scale_error_pct": scale_error_percent(truth.t, gt.cam_T)})
+    return rows
+
+
 def bench_camera(gt, baseline: bool, focal_search: bool = True) -> list[dict]:
     from .camera import estimate_camera, lite
     from .camera.gravity import align_to_gravity
@@ -154,20 +202,25 @@ def masking_summary(rows: list[dict]) -> list[dict]:
     return out
 
 
-def bench_pipeline(gt) -> list[dict]:
+def bench_pipeline(gt, paper: PaperModels | None = None) -> list[dict]:
     from .metrics.human import foot_sliding, jitter, rte, w_mpjpe, wa_mpjpe
-    from .pipeline import reconstruct
+    from .pipeline import ReconstructOptions, reconstruct
 
     timer = StageTimer()
+    options = ReconstructOptions()
+    if paper is not None:
+        options = ReconstructOptions(backend="paper", models=paper.models, depth_model=paper.depth_model,
+                                     device=paper.device, precision=paper.precision)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        result = reconstruct(gt.video, Path(tmp) / "shot.npz", reporter=timer)
+        result = reconstruct(gt.video, Path(tmp) / "shot.npz", options, reporter=timer)
         seconds = time.perf_counter() - t0
     person = result.people[0]
     frames = person.frames
     gt_joints = gt.joints_world[0][frames]
     pred = np.asarray(person.joints_world, dtype=np.float64)
-    row = {"stage": "pipeline", "frames": result.source.num_frames, "seconds": seconds,
+    row = {"stage": "pipeline" if paper is None else "pipeline:paper", "frames": result.source.num_frames,
+           "seconds": seconds,
            "fps": result.source.num_frames / seconds, "detected": len(frames) / result.source.num_frames,
            "w_mpjpe100_mm": w_mpjpe(pred, gt_joints), "wa_mpjpe100_mm": wa_mpjpe(pred, gt_joints),
            "rte_pct": rte(pred, gt_joints), "jitter_km_s3": jitter(pred, fps=gt.fps),
@@ -222,7 +275,9 @@ def load_sevenscenes(root: Path, count: int = 150):
     return frames, poses, depth
 
 
-def run_suite(suite: str, stages=("camera", "pipeline"), baseline: bool = False, log=print) -> list[dict]:
+def run_suite(suite: str, stages=("camera", "pipeline"), baseline: bool = False, log=print,
+              paper: PaperModels | None = None) -> list[dict]:
+    """paper: also run the paper backends (released weights in paper.models) on every scene."""
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r} (choose from {', '.join(SUITES)})")
     rows = []
@@ -233,8 +288,13 @@ def run_suite(suite: str, stages=("camera", "pipeline"), baseline: bool = False,
             log(f"[bench] {scene.name}: {stage}")
             fn = {"camera": lambda: bench_camera(gt, baseline, FOCAL_SEARCH[suite]),
                   "pipeline": lambda: bench_pipeline(gt)}[stage]
-            for row in fn():
-                rows.append({"scene": scene.name, "preset": scene.preset, **row})
+            runs = [fn]
+            if paper is not None:
+                runs.append({"camera": lambda: bench_paper_camera(gt, paper),
+                             "pipeline": lambda: bench_pipeline(gt, paper)}[stage])
+            for run in runs:
+                for row in run():
+                    rows.append({"scene": scene.name, "preset": scene.preset, **row})
     for name in REAL[suite]:
         log(f"[bench] {name}")
         for row in bench_real(name):

@@ -179,8 +179,14 @@ def _cmd_bench(args) -> int:
     from .bench import format_table, run_suite, to_json
 
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    paper = None
+    if args.backend == "paper":
+        from .bench import PaperModels
+        from .models import default_models_dir
+
+        paper = PaperModels(args.models or str(default_models_dir()), args.depth_model, args.device, args.precision)
     rows = run_suite(args.suite, stages=stages, baseline=args.baseline,
-                     log=(lambda m: print(m, file=sys.stderr)))
+                     log=(lambda m: print(m, file=sys.stderr)), paper=paper)
     print(to_json(rows) if args.json else format_table(rows))
     return 0
 
@@ -340,9 +346,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_reconstruct)
 
     p = sub.add_parser("bench", help="measure the stages on rendered ground-truth scenes and real data")
-    p.add_argument("suite", choices=("ci", "default"), help="ci: tiny scenes (CI); default: full-size scenes")
+    p.add_argument("suite", choices=("ci", "default", "masking"),
+                   help="ci: tiny scenes (CI); default: full-size scenes; masking: masked vs unmasked over seeds")
     p.add_argument("--stages", default="camera,pipeline", help="comma-separated: camera, pipeline")
-    p.add_argument("--baseline", action="store_true", help="also run the camera without person masks")
+    p.add_argument("--baseline", action="store_true",
+                   help="also run the camera without person masks, and the exhaustive focal search")
+    p.add_argument("--backend", default="lite", choices=("lite", "paper"),
+                   help="paper: also run masked DROID-SLAM + metric depth (and the paper pipeline) with the "
+                        "released weights from the models folder")
+    p.add_argument("--models", help="models folder (paper)")
+    p.add_argument("--depth-model", default="zoedepth",
+                   choices=("zoedepth", "depth-anything-indoor", "depth-anything-outdoor", "none"))
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"))
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"))
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_bench)
 

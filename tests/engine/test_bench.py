@@ -62,3 +62,24 @@ def test_masking_summary_over_seeds():
     assert median["ate_m"] == pytest.approx(0.002) and median["unmasked_over_masked"] == pytest.approx(1.0)
     assert mean["unmasked_over_masked"] == pytest.approx((0.179 / 3) / (0.007 / 3))
     assert masking_summary(rows[:1] + rows[3:4]) == []              # one seed: no summary
+
+
+def test_paper_rows_run_droid_from_the_models_folder(tmp_path):
+    """`tram bench --backend paper` on the tiny static scene, with DROID weights whose flow head
+    predicts no motion (random otherwise): the static test must fire and the row is labelled."""
+    import torch
+
+    from tram_engine.bench import SUITES, PaperModels, _scene, bench_paper_camera
+    from tram_engine.camera.droid.net import DroidNet
+
+    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
+    torch.manual_seed(0)
+    net = DroidNet()
+    with torch.no_grad():
+        net.update.delta[2].weight.zero_()
+        net.update.delta[2].bias.zero_()
+    torch.save({f"module.{k}": v for k, v in net.state_dict().items()}, tmp_path / "droid.pth")
+    with pytest.raises(ValueError, match="no_such_folder"):
+        bench_paper_camera(_scene(SUITES["ci"][1]), PaperModels(str(tmp_path / "no_such_folder"), device="cpu"))
+    rows = bench_paper_camera(_scene(SUITES["ci"][1]), PaperModels(str(tmp_path), device="cpu"))
+    assert rows[0]["stage"] == "camera:paper" and rows[0]["static"] and rows[0]["frames"] == 48
