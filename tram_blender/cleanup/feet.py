@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._engine import skeleton
 from ..retarget.solve import min_rotation
 
-# Heights of SMPL's ankle and toe joints above the sole, as fractions of the hip-knee-ankle
-# leg length (0.07 m and 0.02 m on an 0.81 m leg, as tram_engine.world.contacts uses).
-ANKLE_ABOVE_SOLE = 0.07 / 0.81
-TOE_ABOVE_SOLE = 0.02 / 0.81
+# The engine's ankle and toe heights above the sole, as fractions of the hip-knee-ankle leg
+# length, so they fit any body size.
+ANKLE_ABOVE_SOLE = skeleton.ABOVE_SOLE[7] / skeleton.TEMPLATE_LEG_LENGTH
+TOE_ABOVE_SOLE = skeleton.ABOVE_SOLE[10] / skeleton.TEMPLATE_LEG_LENGTH
 
 
 def runs(flags: np.ndarray) -> list[tuple[int, int]]:

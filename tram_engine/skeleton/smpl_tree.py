@@ -19,6 +19,10 @@ SMPL_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17
 NUM_JOINTS = 24
 LEFT_FOOT_JOINTS = (7, 10)   # ankle, toes
 RIGHT_FOOT_JOINTS = (8, 11)
+# Height of SMPL's ankle and toe joints above the shoe sole, in metres on an adult body
+# (template leg, hip to ankle, 0.81 m).
+ABOVE_SOLE = {7: 0.07, 8: 0.07, 10: 0.02, 11: 0.02}
+TEMPLATE_LEG_LENGTH = 0.81
 
 
 def forward_kinematics(rest_joints: np.ndarray, local_rotations: np.ndarray,

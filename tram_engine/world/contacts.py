@@ -6,7 +6,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from ..contract.schema import PersonTrack
-from ..skeleton import forward_kinematics, frame_runs
+from ..skeleton import ABOVE_SOLE, forward_kinematics, frame_runs
 
 CONTACT_HEIGHT_M = 0.05
 CONTACT_SPEED_MPS = 0.6
@@ -14,7 +14,6 @@ SPEED_WINDOW_S = 1.0 / 3.0   # foot speed is measured over this span
 SNAP_LIMIT_M = 0.10          # a slow lowest foot this close to the floor is standing on it
 ROOT_SIGMA_FRAMES = 3.0      # TRAM's world-root smoothing
 SIDES = ((7, 10), (8, 11))   # (ankle, toe) for left and right
-ABOVE_SOLE = {7: 0.07, 8: 0.07, 10: 0.02, 11: 0.02}
 
 
 def sole_heights(joints_world: np.ndarray) -> np.ndarray:

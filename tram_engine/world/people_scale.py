@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scale import ScaleEstimate
-from .contacts import ABOVE_SOLE
+from ..skeleton import ABOVE_SOLE
 
 FOOT_JOINTS = tuple(ABOVE_SOLE)
 ABOVE_SOLE_M = np.array([ABOVE_SOLE[j] for j in FOOT_JOINTS])
