@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import bpy
+from helpers.blender_scene import pose_heads_world
 from helpers.synthetic import random_result
 from tram_blender.scene import export
 from tram_blender.scene.build import BuildOptions, build_take
@@ -11,12 +12,7 @@ from tram_engine.skeleton import SMPL_JOINT_NAMES
 
 
 def heads(obj, frames, names=SMPL_JOINT_NAMES):
-    out = []
-    for f in frames:
-        bpy.context.scene.frame_set(int(f))
-        mw = np.array(obj.matrix_world)
-        out.append([(mw @ np.r_[np.array(obj.pose.bones[n].head), 1.0])[:3] for n in names])
-    return np.array(out)
+    return pose_heads_world(obj, frames, names)
 
 
 @pytest.fixture

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import bpy
+from helpers.blender_scene import pose_heads_world
 from helpers.synthetic import random_result
 from tram_blender.retarget import bake, maps
 from tram_blender.scene.build import BuildOptions, build_take
@@ -23,15 +24,6 @@ def short_copy(src: Path, dst: Path, frames: int) -> Path:
     return dst
 
 
-def heads(obj, names, frames):
-    out = []
-    for f in frames:
-        bpy.context.scene.frame_set(int(f))
-        mw = np.array(obj.matrix_world)
-        out.append([(mw @ np.r_[np.array(obj.pose.bones[n].head), 1.0])[:3] for n in names])
-    return np.array(out)
-
-
 @pytest.mark.skipif(not CMU.is_file(), reason="needs ../shared/data/human_motion (CMU BVH)")
 def test_cmu_bvh_to_smpl_and_back(clean_scene, rng, tmp_path):
     bvh = short_copy(CMU, tmp_path / "01_01_short.bvh", FRAMES)
@@ -44,14 +36,14 @@ def test_cmu_bvh_to_smpl_and_back(clean_scene, rng, tmp_path):
     cmu_map = bake.bone_map(cmu)
     names = [cmu_map[j] for j in maps.JOINTS if j in cmu_map]
     frames = np.arange(1, FRAMES + 1)
-    before = heads(cmu, names, frames)
+    before = pose_heads_world(cmu, frames, names)
     assert 0.6 < np.ptp(before[:, :, 2]) < 2.2     # a person-sized body in metres, Z up
     result = random_result(rng, num_frames=5, num_people=1)
     smpl = build_take(bpy.context, result, BuildOptions(background_video=False, set_scene=False)).armatures[0]
     to_smpl, scale = bake.retarget(bpy.context, cmu, smpl, frames=frames)
     back, back_scale = bake.retarget(bpy.context, smpl, cmu, frames=frames)
     assert cmu.animation_data.action == back and back != original
-    after = heads(cmu, names, frames)
+    after = pose_heads_world(cmu, frames, names)
     err = np.linalg.norm(after - before, axis=-1)
     print(f"CMU -> SMPL (scale {scale:.3f}) -> CMU: mean joint error {1000 * err.mean():.2f} mm, "
           f"max {1000 * err.max():.2f} mm over {len(names)} joints x {FRAMES} frames")

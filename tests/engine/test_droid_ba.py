@@ -31,13 +31,7 @@ PERSON_FRACTION = 0.30
 PERSON_SPEED = np.array([0.015, 0.0, 0.0])   # metres per frame, world axes
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # these tensors are small: with the cores shared, a second OpenMP thread mostly spins and waits
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -14,13 +14,7 @@ from tram_engine.camera.droid import lie, projective
 D = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # these tensors are small: with the cores shared, a second OpenMP thread mostly spins and waits
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _random_poses(n, gen, rot=1.0, trans=1.0):

@@ -18,13 +18,7 @@ from tram_engine.models.checkpoint import (CheckpointError, build_on_meta, check
                                            load_into, module_shapes)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # these tensors are small: with the cores shared, a second OpenMP thread mostly spins and waits
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_module_has_every_official_name_and_shape():

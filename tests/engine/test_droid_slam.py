@@ -26,13 +26,7 @@ from tram_engine.camera.droid.net import DroidNet
 AREA = 64 * 128
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # these tensors are small: with the cores shared, a second OpenMP thread mostly spins and waits
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _tiny(preset):

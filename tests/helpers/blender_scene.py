@@ -12,3 +12,15 @@ def scene_snapshot():
         "cameras": sorted(c.name for c in bpy.data.cameras),
         "meshes": sorted(m.name for m in bpy.data.meshes),
     }
+
+
+def pose_heads_world(obj, frames, names):
+    """(F,J,3) world positions of the named pose bones' heads at each scene frame."""
+    import numpy as np
+
+    out = []
+    for f in frames:
+        bpy.context.scene.frame_set(int(f))
+        mw = np.array(obj.matrix_world)
+        out.append([(mw @ np.r_[np.array(obj.pose.bones[n].head), 1.0])[:3] for n in names])
+    return np.array(out)

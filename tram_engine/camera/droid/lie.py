@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from ...geometry import torch_ops
+
 _SMALL = 1e-4            # below this rotation angle (rad) the closed forms give way to series
 
 
@@ -34,12 +36,8 @@ def quat_rotate(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
 
 
 def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    x, y, z, w = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], dim=-1).reshape(q.shape[:-1] + (3, 3))
+    """DROID's [x, y, z, w] order; the engine's conversion takes w first."""
+    return torch_ops.quat_to_matrix(q[..., [3, 0, 1, 2]])
 
 
 def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
