@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import bpy
+from helpers.blender_scene import pose_heads_world
 from helpers.synthetic import random_result, random_rotations
 from tram_blender.cleanup import feet, filters
 from tram_blender.cleanup.bake import CleanupOptions, cleanup, store_contacts
@@ -63,7 +64,7 @@ def test_lock_weights_blend_at_the_edges():
 
 
 def scene_ground_truth(frames=60):
-    synth = pytest.importorskip("tram_engine.synth.plan")
+    from tram_engine.synth import plan
     from tram_engine.synth.motion import motion_file
     from tram_engine.synth.settings import SynthSettings
 
@@ -72,7 +73,7 @@ def scene_ground_truth(frames=60):
         path = motion_file(settings.motion)
     except FileNotFoundError as exc:
         pytest.skip(str(exc))
-    return synth.build_plan(settings, path).people[0]
+    return plan.build_plan(settings, path).people[0]
 
 
 def sliding_result(rng, person, amplitude=0.06):
@@ -93,12 +94,7 @@ def sliding_result(rng, person, amplitude=0.06):
 
 
 def heads(arm, frames):
-    out = []
-    for f in frames:
-        bpy.context.scene.frame_set(int(f))
-        mw = np.array(arm.matrix_world)
-        out.append([(mw @ np.r_[np.array(arm.pose.bones[n].head), 1.0])[:3] for n in SMPL_JOINT_NAMES])
-    return np.array(out)
+    return pose_heads_world(arm, frames, SMPL_JOINT_NAMES)
 
 
 def test_foot_lock_on_synth_ground_truth_contacts(clean_scene, rng):
