@@ -12,6 +12,8 @@ import math
 import torch
 from torch import nn
 
+from ...models.layers import Mlp, ViTAttention
+
 
 class PatchEmbed(nn.Module):
     def __init__(self, dim: int, patch: int = 16, padding: int = 2):
@@ -21,31 +23,6 @@ class PatchEmbed(nn.Module):
     def forward(self, x):
         x = self.proj(x)
         return x.flatten(2).transpose(1, 2), x.shape[-2:]
-
-
-class ViTAttention(nn.Module):
-    def __init__(self, dim: int, heads: int):
-        super().__init__()
-        self.heads = heads
-        self.qkv = nn.Linear(dim, 3 * dim, bias=True)
-        self.proj = nn.Linear(dim, dim)
-
-    def forward(self, x):
-        B, N, C = x.shape
-        q, k, v = self.qkv(x).reshape(B, N, 3, self.heads, C // self.heads).permute(2, 0, 3, 1, 4)
-        out = nn.functional.scaled_dot_product_attention(q, k, v)
-        return self.proj(out.transpose(1, 2).reshape(B, N, C))
-
-
-class Mlp(nn.Module):
-    def __init__(self, dim: int, hidden: int):
-        super().__init__()
-        self.fc1 = nn.Linear(dim, hidden)
-        self.act = nn.GELU()
-        self.fc2 = nn.Linear(hidden, dim)
-
-    def forward(self, x):
-        return self.fc2(self.act(self.fc1(x)))
 
 
 class ViTBlock(nn.Module):
