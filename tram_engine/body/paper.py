@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from ..models.checkpoint import CheckpointError
+from ..progress import NullReporter
 from ..skeleton import frame_runs
 from .lite import BodyTrack
 from .smpl_model import SmplModelError
@@ -76,6 +77,7 @@ def _crops(frames: Iterator, rows: np.ndarray, centres: np.ndarray, scales: np.n
 def estimate_body(frames: Iterator, people, intrinsics: np.ndarray, model, smpl: SMPLLayer,
                   precision: str = "fp32", reporter=None) -> BodyTrack:
     """frames: iterator of (video frame index, BGR image) covering the people track's frames in order."""
+    reporter = reporter or NullReporter()
     device = next(model.parameters()).device
     det = np.flatnonzero(people.detected)
     if len(det) == 0:
@@ -102,8 +104,8 @@ def estimate_body(frames: Iterator, people, intrinsics: np.ndarray, model, smpl:
         crops = _crops(frames, frames_abs[run], centres[run], scales[run], size, max(L, SEQ_LEN))
         with torch.no_grad():
             res = run_cached(model, (c.to(device) for c in crops), run_bbox.to(device), precision,
-                             on_frame=(lambda n, base=done: reporter and reporter.progress(
-                                 "body", base + min(n, L), len(det), "VIMO")))
+                             on_frame=lambda n, base=done: reporter.progress("body", base + min(n, L), len(det),
+                                                                             "VIMO"))
         for key in out:
             out[key].append(res[key][:L].float().cpu())
         done += L
