@@ -140,13 +140,15 @@ def bench_camera(gt, baseline: bool, focal_search: bool = True) -> list[dict]:
     K = gt.K
     intr = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
     rows = []
-    runs = [("masked", _masks(gt))] + ([("unmasked", None)] if baseline else [])
-    for label, masks in runs:
+    runs = [("masked", _masks(gt), None)]
+    if baseline:
+        runs += [("unmasked", None, None), ("masked-incremental", _masks(gt), LiteOptions(mapper="incremental"))]
+    for label, masks, options in runs:
         t0 = time.perf_counter()
-        est = estimate_camera(frames, masks, intrinsics=intr)
+        est = estimate_camera(frames, masks, intrinsics=intr, lite_options=options)
         seconds = time.perf_counter() - t0
         row = {"stage": f"camera:{label}", "frames": len(frames), "seconds": seconds,
-               "fps": len(frames) / seconds, "static": est.static,
+               "fps": len(frames) / seconds, "static": est.static, "mapper": est.stats.get("mapper"),
                "registered": float(est.valid.mean()), **_step_times(est)}
         if not est.static:
             row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
@@ -168,7 +170,7 @@ def bench_camera(gt, baseline: bool, focal_search: bool = True) -> list[dict]:
         align_to_gravity(est)            # what estimate_camera adds, so both rows time the same work
         seconds = time.perf_counter() - t0
         row = {"stage": label, "frames": len(frames), "seconds": seconds, "fps": len(frames) / seconds,
-               "static": est.static, **_step_times(est)}
+               "static": est.static, "mapper": est.stats.get("mapper"), **_step_times(est)}
         if not est.static:
             row["focal_error_pct"] = 100 * abs(est.intrinsics[0] / K[0, 0] - 1)
             row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
@@ -183,22 +185,29 @@ def _step_times(est) -> dict:
     return {f"t_{names[k]}_s": v for k, v in est.stats.items() if k in names}
 
 
+# The baselines the masked camera is summarised against: no masks, and the incremental mapper alone.
+BASELINES = (("camera:unmasked", "unmasked"), ("camera:masked-incremental", "incremental mapper"))
+
+
 def masking_summary(rows: list[dict]) -> list[dict]:
-    """Per preset with several seeds: median and mean ATE of the masked and unmasked camera, and the
-    ratios (unmasked / masked) of those statistics; a single seed can go either way."""
+    """Per preset with several seeds: median and mean ATE of the masked camera and of each baseline
+    run on the same seeds, and the ratios (baseline / masked) of those statistics; a single seed can
+    go either way."""
     out = []
     presets = {}
     for r in rows:
-        if r["stage"] in ("camera:masked", "camera:unmasked") and r.get("ate_m") is not None:
+        if r["stage"].startswith("camera:") and r.get("ate_m") is not None:
             presets.setdefault(r["preset"], {}).setdefault(r["stage"], []).append(r["ate_m"])
     for preset, runs in presets.items():
-        masked, unmasked = runs.get("camera:masked", []), runs.get("camera:unmasked", [])
-        if len(masked) < 2 or len(unmasked) != len(masked):
-            continue
-        for stat, fn in (("median", np.median), ("mean", np.mean)):
-            m, u = float(fn(masked)), float(fn(unmasked))
-            out.append({"scene": f"{preset} ({len(masked)} seeds)", "stage": f"camera {stat} masked / unmasked",
-                        "ate_m": m, "ate_unmasked_m": u, "unmasked_over_masked": u / m})
+        masked = runs.get("camera:masked", [])
+        for stage, label in BASELINES:
+            other = runs.get(stage, [])
+            if len(masked) < 2 or len(other) != len(masked):
+                continue
+            for stat, fn in (("median", np.median), ("mean", np.mean)):
+                m, b = float(fn(masked)), float(fn(other))
+                out.append({"scene": f"{preset} ({len(masked)} seeds)", "stage": f"camera {stat}: masked vs {label}",
+                            "ate_m": m, "ate_baseline_m": b, "baseline_over_masked": b / m})
     return out
 
 
@@ -310,7 +319,7 @@ COLUMNS = [("scene", "{}"), ("stage", "{}"), ("frames", "{}"), ("fps", "{:.1f}")
            ("ate_s_m", "{:.4f}"), ("scale_error_pct", "{:.1f}"), ("rre_deg", "{:.3f}"), ("focal_error_pct", "{:.1f}"),
            ("static", "{}"), ("detected", "{:.2f}"), ("w_mpjpe100_mm", "{:.0f}"), ("wa_mpjpe100_mm", "{:.0f}"),
            ("rte_pct", "{:.2f}"), ("jitter_km_s3", "{:.1f}"), ("foot_sliding_mm", "{:.1f}"),
-           ("focal_maps", "{}"), ("ate_unmasked_m", "{:.4f}"), ("unmasked_over_masked", "{:.1f}")]
+           ("focal_maps", "{}"), ("mapper", "{}"), ("ate_baseline_m", "{:.4f}"), ("baseline_over_masked", "{:.1f}")]
 
 
 def format_table(rows: list[dict]) -> str:

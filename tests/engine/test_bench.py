@@ -53,14 +53,18 @@ def test_stage_timer_spans():
 def test_masking_summary_over_seeds():
     from tram_engine.bench import masking_summary
 
-    ates = {"camera:masked": [0.002, 0.001, 0.004], "camera:unmasked": [0.002, 0.175, 0.002]}
+    ates = {"camera:masked": [0.002, 0.001, 0.004], "camera:unmasked": [0.002, 0.175, 0.002],
+            "camera:masked-incremental": [0.4, 0.002, 0.003]}
     rows = [{"scene": f"w{i}", "preset": "walk-along", "stage": stage, "ate_m": a[i]}
             for stage, a in ates.items() for i in range(3)]
     rows.append({"scene": "static", "preset": "static", "stage": "camera:masked", "ate_m": None})
-    median, mean = masking_summary(rows)
-    assert median["scene"] == "walk-along (3 seeds)" and median["stage"].startswith("camera median")
-    assert median["ate_m"] == pytest.approx(0.002) and median["unmasked_over_masked"] == pytest.approx(1.0)
-    assert mean["unmasked_over_masked"] == pytest.approx((0.179 / 3) / (0.007 / 3))
+    median, mean, inc_median, inc_mean = masking_summary(rows)
+    assert median["scene"] == "walk-along (3 seeds)" and median["stage"] == "camera median: masked vs unmasked"
+    assert median["ate_m"] == pytest.approx(0.002) and median["baseline_over_masked"] == pytest.approx(1.0)
+    assert mean["baseline_over_masked"] == pytest.approx((0.179 / 3) / (0.007 / 3))
+    assert inc_median["stage"] == "camera median: masked vs incremental mapper"
+    assert inc_median["baseline_over_masked"] == pytest.approx(1.5)
+    assert inc_mean["ate_baseline_m"] == pytest.approx(0.405 / 3)
     assert masking_summary(rows[:1] + rows[3:4]) == []              # one seed: no summary
 
 

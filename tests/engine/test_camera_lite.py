@@ -139,13 +139,15 @@ def test_cli_camera_writes_tum(tmp_path, capsys):
 
 
 class _FakeMap:
-    """Stands in for the keyframe map: each start's mapping converges to `converge(start)` with the
-    given reprojection error, and every call is recorded."""
+    """Stands in for the keyframe map: each start's mapping converges to `converge(start, keyframes,
+    mapper)` = (focal, reprojection error, keyframes registered or None for all), and every call is
+    recorded."""
 
     class _Rec:
-        def __init__(self, focal, err, n):
+        def __init__(self, focal, err, n, centres=()):
             self.cameras = {1: type("Cam", (), {"params": [focal, 160.5, 90.5]})()}
             self.err, self.n = err, n
+            self.images = {i: _PosedImage(f, c) for i, (f, c) in enumerate(centres)}
 
         def num_reg_images(self):
             return self.n
@@ -153,26 +155,52 @@ class _FakeMap:
         def compute_mean_reprojection_error(self):
             return self.err
 
-    def __init__(self, converge):
+    def __init__(self, converge, keyframes=80):
         self.converge, self.calls = converge, []
+        self.keyframes = [f"{i:06d}.jpg" for i in range(keyframes)]
 
-    def map(self, K, refine_focal=False, seed=None, keyframes=None):
-        self.calls.append((K[0], keyframes))
-        focal, err = self.converge(K[0], keyframes)
-        return self._Rec(focal, err, len(keyframes) if keyframes is not None else 80)
+    def map(self, K, refine_focal=False, seed=None, keyframes=None, mapper="incremental"):
+        self.calls.append((K[0], keyframes, mapper))
+        focal, err, *more = self.converge(K[0], keyframes, mapper)
+        n = more[0] if more and more[0] is not None else (len(keyframes) if keyframes is not None
+                                                          else len(self.keyframes))
+        return self._Rec(focal, err, n, more[1] if len(more) > 1 else ())
+
+
+class _PosedImage:
+    """A registered image as pycolmap shows it: name, has_pose, cam_from_world()."""
+
+    def __init__(self, frame, centre, rotation=np.eye(3)):
+        self.name, self.has_pose = f"{frame:06d}.jpg", True
+        R = np.asarray(rotation)
+        self._T = type("T", (), {"rotation": type("Rot", (), {"matrix": lambda _: R})(),
+                                 "translation": -R @ np.asarray(centre, dtype=float)})()
+
+    def cam_from_world(self):
+        return self._T
+
+
+def _walk(frames, jump_after=None, jump=0.0):
+    """Keyframe centres of a camera walking at a varying speed (uneven keyframe spacing), optionally
+    displaced by `jump` metres from the keyframe after `jump_after` on."""
+    out, x = [], 0.0
+    for i, f in enumerate(frames):
+        if i:
+            x += 0.01 * (1 + 0.3 * np.sin(f / 20)) * (f - frames[i - 1])
+        out.append((f, [x + (jump if jump_after is not None and i > jump_after else 0.0), 0.02 * np.sin(f / 9), 0]))
+    return out
 
 
 def test_focal_search_maps_a_matched_subset_and_stops_at_a_good_start():
     from tram_engine.camera import lite
 
     names = [f"{i:06d}.jpg" for i in range(0, 240, 3)]           # 80 keyframes
-    kmap = _FakeMap(lambda start, kf: (500.0 if kf is not None else 501.0, 0.3))
-    rec, focal, trials = lite.search_focal(kmap, (320, 180), names)
-    (first, subset), (final_start, final_kf) = kmap.calls          # one start was enough
+    kmap = _FakeMap(lambda start, kf, mapper: (500.0, 0.3))
+    focal, trials = lite.search_focal(kmap, (320, 180), names)
+    [(first, subset, _)] = kmap.calls                              # one start was enough
     assert first == pytest.approx(lite.FOCAL_STARTS[0] * 320)
     assert len(subset) <= lite.SEARCH_KEYFRAMES and subset == names[::4]   # a power-of-two stride
-    assert final_kf is None and final_start == 500.0                # all keyframes, from the subset's focal
-    assert focal == 501.0 and len(trials) == 2
+    assert focal == 500.0 and len(trials) == 1
 
 
 def test_focal_search_goes_on_past_a_stalled_start():
@@ -180,10 +208,53 @@ def test_focal_search_goes_on_past_a_stalled_start():
 
     names = [f"{i:06d}.jpg" for i in range(40)]
     stalled = lite.FOCAL_STARTS[0] * 320
-    kmap = _FakeMap(lambda start, kf: (0.7 * start, 1.1) if start == stalled else (400.0, 0.35))
-    _, focal, trials = lite.search_focal(kmap, (320, 180), names)
+    kmap = _FakeMap(lambda start, kf, mapper: (0.7 * start, 1.1) if start == stalled else (400.0, 0.35))
+    focal, trials = lite.search_focal(kmap, (320, 180), names)
     assert [t[0] for t in trials[:2]] == pytest.approx([stalled, lite.FOCAL_STARTS[1] * 320])
     assert focal == 400.0
-    _, _, every = lite.search_focal(_FakeMap(lambda s, kf: (400.0, 0.35)), (320, 180), names, all_starts=True,
-                                    max_keyframes=None)
+    _, every = lite.search_focal(_FakeMap(lambda s, kf, mapper: (400.0, 0.35)), (320, 180), names, all_starts=True,
+                                 max_keyframes=None)
     assert len(every) == len(lite.FOCAL_STARTS)                     # the benchmark's baseline: no early stop
+
+
+def test_path_jump_flags_a_split_map_not_a_changing_speed():
+    from tram_engine.camera import lite
+
+    frames = [0, 4, 9, 12, 20, 27, 31, 40, 44, 52, 60, 63, 70]
+    steady = _FakeMap._Rec(400.0, 0.3, 13, _walk(frames))
+    assert 0.5 < lite.path_jump(steady) < 1.6
+    # a person standing still then walking off: slow steps next to fast ones are no jump
+    start_stop = _FakeMap._Rec(400.0, 0.3, 13, [(f, [0.0 if f < 30 else 0.01 * (f - 30), 0, 0]) for f in frames])
+    assert lite.path_jump(start_stop) <= lite.PATH_JUMP_RATIO
+    split = _FakeMap._Rec(400.0, 0.3, 13, _walk(frames, 6, 0.5))      # 0.5 m more on a 0.09 m step
+    assert lite.path_jump(split) > lite.PATH_JUMP_RATIO
+    assert lite.path_jump(_FakeMap._Rec(400.0, 0.3, 3, _walk(frames[:3]))) == 0.0
+
+
+def test_keyframes_map_globally_and_fall_back_to_incremental_when_that_looks_wrong():
+    from tram_engine.camera import lite
+
+    K = [400, 400, 160, 90]
+    good = _FakeMap(lambda s, kf, mapper: (400.0, 0.3))
+    rec, used, maps = lite.map_keyframes(good, K)
+    assert used == "global" and [c[2] for c in good.calls] == ["global"] and maps == 1   # a sound map is final
+    # a distorted global map: the incremental one is kept when it is sound
+    bad_global = _FakeMap(lambda s, kf, mapper: (400.0, 1.0 if mapper == "global" else 0.3))
+    rec, used, maps = lite.map_keyframes(bad_global, K)
+    assert used == "incremental" and rec.err == 0.3 and maps == 2
+    # both wrong: the mappers take turns up to the limit, and the better map is kept
+    both_bad = _FakeMap(lambda s, kf, mapper: (400.0, 0.9 if mapper == "global" else 1.2))
+    _, used, maps = lite.map_keyframes(both_bad, K)
+    assert used == "global" and maps == lite.MAP_ATTEMPTS
+    assert [c[2] for c in both_bad.calls] == ["global", "incremental"] * (lite.MAP_ATTEMPTS // 2)
+    # too few keyframes in the global map outweighs a distorted but complete incremental one
+    partial = _FakeMap(lambda s, kf, mapper: (400.0, 0.3, 50) if mapper == "global" else (400.0, 0.8))
+    assert lite.map_keyframes(partial, K)[1] == "incremental"
+    # a global map that jumps along the path is not kept over a sound incremental one
+    frames = [0, 4, 9, 12, 20, 27, 31, 40, 44, 52, 60, 63, 70]
+    jumping = _FakeMap(lambda s, kf, mapper: (400.0, 0.3, 13, _walk(frames, 6, 0.5) if mapper == "global"
+                                              else _walk(frames)), keyframes=13)
+    assert lite.map_keyframes(jumping, K)[1] == "incremental"
+    # the incremental mapper alone, when asked for
+    only = _FakeMap(lambda s, kf, mapper: (400.0, 1.0))
+    assert lite.map_keyframes(only, K, mapper="incremental")[1:] == ("incremental", 1)

@@ -1,5 +1,8 @@
 """Lite camera backend: masked COLMAP SfM on keyframes, then every other frame by tracked PnP.
 
+The keyframes are mapped globally (GLOMAP: rotation averaging, then positions, then bundle
+adjustment), with COLMAP's incremental mapper as the fallback when that map looks wrong.
+
 TRAM removes human pixels from both the SLAM input and its bundle adjustment. Here the person
 masks (dilated) are COLMAP feature masks, so no keypoint, match or BA residual comes from a
 person. Only keyframes are mapped (selected by image motion); the frames between them are
@@ -46,6 +49,8 @@ class LiteOptions:
     search_focal: bool | None = None     # None: search when no focal length is given
     search_keyframes: int | None = SEARCH_KEYFRAMES   # the focal search maps at most this many keyframes (None: all)
     search_all_starts: bool = False      # try every focal start even after a good one
+    mapper: str = "global"               # "global": GLOMAP, then incremental if that map looks wrong;
+                                         # "incremental": COLMAP's incremental mapper alone
     threads: int = 2
     seed: int = 0
 
@@ -90,14 +95,18 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         kmap = _KeyframeMap(pycolmap, work, images, small_masks, kf, K_small, options)
         focal_trials = []
         if search:
-            rec, f_small, focal_trials = search_focal(kmap, (grays[0].shape[1], grays[0].shape[0]),
-                                                      [images[f] for f in kf], options.search_keyframes,
-                                                      options.search_all_starts)
-            if rec is not None:
-                reporter.progress("camera", 0, n, f"focal {f_small / scale:.0f} px")
-        else:
-            rec = kmap.map(K_small)
-        rec = _retry_if_distorted(kmap, rec, K_small if not search else None, options)
+            f_small, focal_trials = search_focal(kmap, (grays[0].shape[1], grays[0].shape[0]),
+                                                 [images[f] for f in kf], options.search_keyframes,
+                                                 options.search_all_starts)
+            if f_small is not None:
+                w, h = grays[0].shape[1], grays[0].shape[0]
+                K_small = np.array([f_small, f_small, w / 2.0, h / 2.0])
+        rec, mapper, maps = map_keyframes(kmap, K_small, refine_focal=search, mapper=options.mapper,
+                                          seed=options.seed)
+        if search and rec is not None:
+            final = _pinhole_params(next(iter(rec.cameras.values())))[0]
+            focal_trials.append((K_small[0], final, rec.compute_mean_reprojection_error()))
+            reporter.progress("camera", 0, n, f"focal {final / scale:.0f} px")
         t_map = time.perf_counter()
         if rec is None or rec.num_reg_images() < 2:
             raise RuntimeError("the camera could not be reconstructed: too little texture or parallax outside the "
@@ -129,7 +138,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             est.warnings.append(f"{invalid} of {n} frames could not be registered and hold interpolated poses")
         est.stats = {
             "frames": n, "keyframes": len(kf), "registered_keyframes": len(kf_obs), "points": len(points),
-            "reprojection_px": float(rec.compute_mean_reprojection_error()),
+            "reprojection_px": float(rec.compute_mean_reprojection_error()), "mapper": mapper, "maps": maps,
             "seconds_prepare_select": t_select - t0, "seconds_map": t_map - t_select,
             "seconds_register": time.perf_counter() - t_map, "seconds_total": time.perf_counter() - t0,
             "process_scale": scale, "focal_px": float(K_src[0]),
@@ -226,11 +235,13 @@ class _KeyframeMap:
         popt.quadratic_overlap = True     # pairs at 1, 2, 4, 8... keyframes apart (the focal search relies on it)
         popt.loop_detection = False
         pycolmap.match_sequential(self.db, matching_options=mopt, pairing_options=popt, device=pycolmap.Device.cpu)
+        self.keyframes = list(keyframes)
         self.runs = 0
 
-    def map(self, K_small, refine_focal: bool = False, seed: int | None = None, keyframes=None):
-        """Incremental mapping with the camera set to K_small (of the given keyframe names only, when
-        given); the largest model or None."""
+    def map(self, K_small, refine_focal: bool = False, seed: int | None = None, keyframes=None,
+            mapper: str = "incremental"):
+        """Map with the camera set to K_small (of the given keyframe names only, when given), by
+        `mapper` ("incremental" or "global"); the largest model or None."""
         pycolmap = self.pycolmap
         db = pycolmap.Database.open(str(self.db))
         try:
@@ -239,22 +250,40 @@ class _KeyframeMap:
             db.update_camera(camera)
         finally:
             db.close()
-        inc = pycolmap.IncrementalPipelineOptions()
-        inc.num_threads = self.options.threads
-        inc.random_seed = self.options.seed if seed is None else seed
-        inc.ba_refine_focal_length = refine_focal
-        inc.ba_refine_principal_point = False
-        inc.ba_refine_extra_params = False
-        inc.min_model_size = 3
-        # Video keyframes are close together: accept a smaller angle for the initial pair than photo
-        # collections need (COLMAP's default is 16 degrees).
-        inc.mapper.init_min_tri_angle = INIT_MIN_TRI_ANGLE_DEG
-        if keyframes is not None:
-            inc.image_names = list(keyframes)
         out = self.work / f"sparse{self.runs}"
         self.runs += 1
         out.mkdir(parents=True, exist_ok=True)
-        recs = pycolmap.incremental_mapping(self.db, self.kf_dir, out, options=inc)
+        seed = self.options.seed if seed is None else seed
+        if mapper == "global":
+            opt = pycolmap.GlobalPipelineOptions()
+            opt.num_threads = opt.mapper.num_threads = self.options.threads
+            opt.random_seed = opt.mapper.random_seed = seed
+            opt.min_model_size = 3
+            opt.mapper.global_positioning.use_gpu = False
+            ba = opt.mapper.bundle_adjustment
+            ba.refine_focal_length = refine_focal
+            ba.refine_principal_point = False
+            ba.refine_extra_params = False
+            ba.ceres.use_gpu = False
+            if keyframes is not None:
+                opt.image_names = list(keyframes)
+            recs = pycolmap.global_mapping(self.db, self.kf_dir, out, options=opt)
+        elif mapper == "incremental":
+            inc = pycolmap.IncrementalPipelineOptions()
+            inc.num_threads = self.options.threads
+            inc.random_seed = seed
+            inc.ba_refine_focal_length = refine_focal
+            inc.ba_refine_principal_point = False
+            inc.ba_refine_extra_params = False
+            inc.min_model_size = 3
+            # Video keyframes are close together: accept a smaller angle for the initial pair than photo
+            # collections need (COLMAP's default is 16 degrees).
+            inc.mapper.init_min_tri_angle = INIT_MIN_TRI_ANGLE_DEG
+            if keyframes is not None:
+                inc.image_names = list(keyframes)
+            recs = pycolmap.incremental_mapping(self.db, self.kf_dir, out, options=inc)
+        else:
+            raise ValueError(f"unknown mapper {mapper!r}; choose global or incremental")
         if not recs:
             return None
         return max(recs.values(), key=lambda r: r.num_reg_images())
@@ -276,8 +305,9 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
     run that registers the most keyframes with the lowest reprojection error wins, and the search
     stops at the first start that maps nearly every keyframe of the subset with a good error.
     max_keyframes None searches on all keyframes; all_starts tries every start (the slower search
-    this one replaced, kept as the benchmark's baseline).
-    Returns (the reconstruction of all keyframes, its focal, the trials as (start, final, error)).
+    this one replaced, kept as the benchmark's baseline). The caller maps all keyframes from the
+    focal found, refining it once more.
+    Returns (the focal, or None when no start mapped; the trials as (start, final, error)).
     """
     w, h = size_small
     names = list(keyframe_names) if keyframe_names is not None else None
@@ -287,7 +317,7 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
         # quadratic overlap), so only such a stride keeps the subset's keyframes matched to each other.
         stride = 2 ** int(np.ceil(np.log2(len(names) / max_keyframes)))
         subset = names[::stride]
-    trials, best, best_key = [], None, None
+    trials, best_focal, best_key = [], None, None
     for g in FOCAL_STARTS:
         start = g * max(w, h)
         rec = kmap.map([start, start, w / 2.0, h / 2.0], refine_focal=True, keyframes=subset)
@@ -299,45 +329,76 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
         trials.append((start, focal, err))
         key = (-rec.num_reg_images(), err)
         if best_key is None or key < best_key:
-            best, best_key = (rec, focal), key
+            best_focal, best_key = focal, key
         wanted = len(subset) if subset is not None else (len(names) if names is not None else 0)
         if not all_starts and err <= DISTORTED_REPROJECTION_PX and rec.num_reg_images() >= 0.9 * wanted:
             break
-    if best is None:
-        return None, None, trials
-    rec, focal = best
-    if subset is not None:
-        full = kmap.map([focal, focal, w / 2.0, h / 2.0], refine_focal=True)
-        if full is not None:
-            rec = full
-            focal = _pinhole_params(next(iter(rec.cameras.values())))[0]
-            trials.append((best[1], focal, rec.compute_mean_reprojection_error()))
-    return rec, focal, trials
+    return best_focal, trials
 
 
 # A good video map reprojects to about 0.3 px here; a distorted one (a bad initial pair that
 # bundle adjustment cannot undo) ends near 1 px with the same keyframes registered.
 DISTORTED_REPROJECTION_PX = 0.6
-MAPPING_RETRIES = 2
+# A video camera's speed changes smoothly; a global map split at a weak link shows one keyframe step
+# 10-40x longer than the steps around it while reprojecting as well as a good map.
+PATH_JUMP_RATIO = 4.0
 
 
-def _retry_if_distorted(kmap, rec, K_small, options):
-    """Map again from other random initialisations while the map looks distorted; keep the best."""
-    def key(r):
-        return (-r.num_reg_images(), r.compute_mean_reprojection_error()) if r is not None else (1, np.inf)
+def path_jump(rec) -> float:
+    """Largest ratio of a keyframe step's speed (distance per frame) to the median speed of the
+    three steps on either side of it; 1 for a steady camera, 0 for a map too short to tell."""
+    centres = []
+    for im in rec.images.values():
+        if im.has_pose:
+            T = im.cam_from_world()
+            R = np.asarray(T.rotation.matrix())
+            centres.append((int(Path(im.name).stem), -R.T @ np.asarray(T.translation)))
+    if len(centres) < 4:
+        return 0.0
+    centres.sort(key=lambda fc: fc[0])
+    frames = np.array([f for f, _ in centres], dtype=np.float64)
+    C = np.array([c for _, c in centres])
+    speed = np.linalg.norm(np.diff(C, axis=0), axis=1) / np.diff(frames)
+    floor = 0.05 * np.median(speed) + 1e-12      # a camera standing still is no reason to flag a step
+    worst = 0.0
+    for i, v in enumerate(speed):
+        around = np.concatenate([speed[max(0, i - 3):i], speed[i + 1:i + 4]])
+        worst = max(worst, v / max(float(np.median(around)), floor))
+    return worst
 
-    best = rec
-    for attempt in range(1, MAPPING_RETRIES + 1):
-        if best is not None and best.compute_mean_reprojection_error() <= DISTORTED_REPROJECTION_PX:
+
+# Mapping attempts at most: global, incremental, then each again from another seed. Both mappers
+# vary from run to run with more than one thread, so a second try of each often succeeds.
+MAP_ATTEMPTS = 4
+
+
+def map_keyframes(kmap: "_KeyframeMap", K_small, refine_focal: bool = False, mapper: str = "global",
+                  seed: int = 0):
+    """All keyframes. Global mapping (rotation averaging, then positions) has no initial pair to get
+    wrong, and the incremental mapper's distorted maps on rendered video (0.4 m off at about 1 px)
+    come from one; but a global map can be split at one wrongly averaged rotation and rejoined with
+    a jump. While the map looks wrong (fewer keyframes, a distorted error or a jump), the mappers
+    take turns, up to MAP_ATTEMPTS maps, and the best is kept. mapper "incremental" runs that one
+    alone. Returns (map or None, the mapper that made it, the maps made)."""
+    wanted = len(kmap.keyframes)
+
+    def key(r):   # most of the keyframes first, then undistorted, no jump, more keyframes, error
+        if r is None:
+            return (True, True, True, 0, np.inf)
+        err, registered = r.compute_mean_reprojection_error(), r.num_reg_images()
+        return (registered < 0.9 * wanted, err > DISTORTED_REPROJECTION_PX, path_jump(r) > PATH_JUMP_RATIO,
+                -registered, err)
+
+    turns = ["incremental"] if mapper == "incremental" else ["global", "incremental"] * (MAP_ATTEMPTS // 2)
+    best, best_mapper, best_key = None, mapper, key(None)
+    for attempt, name in enumerate(turns):
+        rec = kmap.map(K_small, refine_focal=refine_focal, mapper=name, seed=seed + 1000 * (attempt // 2))
+        k = key(rec)
+        if k < best_key:
+            best, best_mapper, best_key = rec, name, k
+        if best_key[:4] == (False, False, False, -wanted):
             break
-        if K_small is None:   # focal search result: retry with its focal held fixed
-            K_small = list(_pinhole_params(next(iter(best.cameras.values())))) if best is not None else None
-            if K_small is None:
-                break
-        candidate = kmap.map(K_small, seed=options.seed + 1000 * attempt)
-        if key(candidate) < key(best):
-            best = candidate
-    return best
+    return best, best_mapper, attempt + 1
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:

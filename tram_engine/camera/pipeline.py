@@ -13,10 +13,11 @@ BACKENDS = ("lite", "paper")
 
 def estimate_camera(frames, masks=None, intrinsics=None, focal=None, depth_maps=None, backend: str = "lite",
                     reporter=None, workdir=None, start: int = 0, depth_source: str = "depth:given",
-                    weights=None, device: str | None = None) -> CameraEstimate:
+                    weights=None, device: str | None = None, lite_options=None) -> CameraEstimate:
     """frames: BGR images; masks: person masks per frame (non-zero = person) or None;
     depth_maps: {frame index: metric depth (H,W) in metres, 0 = none} for the scale, or None.
-    backend "paper": TRAM's masked DROID-SLAM with `weights` (droid.pth) on `device`."""
+    backend "paper": TRAM's masked DROID-SLAM with `weights` (droid.pth) on `device`; lite_options:
+    the lite backend's LiteOptions (None: the defaults)."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown camera backend {backend!r} (available: {', '.join(BACKENDS)})")
     if backend == "paper":
@@ -32,8 +33,8 @@ def estimate_camera(frames, masks=None, intrinsics=None, focal=None, depth_maps=
 
         if masks is not None and depth_maps:
             masks = list(masks)    # read twice: by the backend and by the scale
-        est = lite.estimate(frames, masks, intrinsics=intrinsics, focal=focal, reporter=reporter, workdir=workdir,
-                            start=start)
+        est = lite.estimate(frames, masks, intrinsics=intrinsics, focal=focal, options=lite_options, reporter=reporter,
+                            workdir=workdir, start=start)
     est.stats["backend"] = "paper:masked-droid-slam" if backend == "paper" else "lite:colmap"
     align_to_gravity(est)
     if depth_maps and not est.static:
