@@ -15,42 +15,30 @@ from tram_engine.metrics.camera import ate, scale_error_percent
 pytestmark = pytest.mark.slow
 
 
-def _walk_along(seed: int):
+@pytest.fixture(scope="module")
+def walk():
     shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
-    gt = _scene(Scene(f"walk-along-s{seed}", "walk-along", 240, 640, 360, seed))
+    gt = _scene(Scene("walk-along", "walk-along", 240, 640, 360))
     return gt, _frames(gt.video), _masks(gt)
 
 
-@pytest.fixture(scope="module")
-def walk():
-    return _walk_along(0)
-
-
 def test_masked_camera_is_accurate_whatever_the_seed(walk):
-    """COLMAP's seeds (one thread makes each repeatable) all map this scene to a few millimetres."""
+    """COLMAP's incremental mapper distorts this scene's map from seed 0 (0.2 m off at about 1.1 px;
+    one thread makes each seed repeatable); the global map, the default, is right from every seed."""
     gt, frames, masks = walk
-    K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
-    for seed in (0, 1, 2):
-        est = lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(seed=seed, threads=1))
-        assert est.valid.all() and len(est.t) == 240          # every frame has a measured pose
-        assert ate(est.t, gt.cam_T)["rmse"] <= 0.005, seed
-    # The scale module on a verified map: the scene's true depth on the keyframes SfM shares with it.
-    depth = {int(k): d for k, d in zip(gt.keyframes, gt.depth)}
-    apply_depth_scale(est, depth, masks, "depth:ground-truth")
-    assert scale_error_percent(est.t, gt.cam_T) <= 3.0
-
-
-def test_global_mapping_avoids_the_incremental_mappers_distorted_map():
-    """On this scene (walk-along, seed 3) the incremental mapper's map is 0.4 m off at about 1 px
-    whatever its seed; the global map, the default, is right."""
-    gt, frames, masks = _walk_along(3)
     K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
     incremental = lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(mapper="incremental", threads=1))
     assert ate(incremental.t, gt.cam_T)["rmse"] > 0.1
     assert incremental.stats["reprojection_px"] > lite.DISTORTED_REPROJECTION_PX
-    default = lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(threads=1))
-    assert default.stats["mapper"] == "global"
-    assert ate(default.t, gt.cam_T)["rmse"] <= 0.005
+    for seed in (0, 1, 2):
+        est = lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(seed=seed, threads=1))
+        assert est.valid.all() and len(est.t) == 240          # every frame has a measured pose
+        assert ate(est.t, gt.cam_T)["rmse"] <= 0.005, seed
+        assert est.stats["mapper"] == "global" and est.stats["maps"] == 1
+    # The scale module on a verified map: the scene's true depth on the keyframes SfM shares with it.
+    depth = {int(k): d for k, d in zip(gt.keyframes, gt.depth)}
+    apply_depth_scale(est, depth, masks, "depth:ground-truth")
+    assert scale_error_percent(est.t, gt.cam_T) <= 3.0
 
 
 def test_focal_length_found_within_5_percent(walk):
