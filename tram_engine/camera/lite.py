@@ -97,7 +97,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         if search:
             f_small, focal_trials = search_focal(kmap, (grays[0].shape[1], grays[0].shape[0]),
                                                  [images[f] for f in kf], options.search_keyframes,
-                                                 options.search_all_starts)
+                                                 options.search_all_starts, options.mapper)
             if f_small is not None:
                 w, h = grays[0].shape[1], grays[0].shape[0]
                 K_small = np.array([f_small, f_small, w / 2.0, h / 2.0])
@@ -295,15 +295,17 @@ FOCAL_STARTS = (1.1, 0.8, 1.5, 0.55)
 
 
 def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyframes: int | None = SEARCH_KEYFRAMES,
-                 all_starts: bool = False):
+                 all_starts: bool = False, mapper: str = "global"):
     """Focal length when none is given: bundle adjustment refines it, started from several values.
 
     TRAM searches candidates by reprojection error with each focal held fixed (tram-facts.md 1.5).
     With COLMAP, held-fixed candidates score unreliably (the mapper drops the observations a wrong
     focal cannot explain), but letting BA refine the focal from a few starts converges to the same
-    value from any start near enough; a start that stalls ends with a clearly higher error. So: the
-    run that registers the most keyframes with the lowest reprojection error wins, and the search
-    stops at the first start that maps nearly every keyframe of the subset with a good error.
+    value from any start near enough; a start that stalls ends with a clearly higher error (on the
+    rendered walk-along the global mapper finds the focal from all four starts, the incremental
+    mapper from one, stalling at twice the focal from the others). So: the run that registers the
+    most keyframes with the lowest reprojection error wins, and the search stops at the first start
+    that maps nearly every keyframe of the subset with a good error and no jump.
     max_keyframes None searches on all keyframes; all_starts tries every start (the slower search
     this one replaced, kept as the benchmark's baseline). The caller maps all keyframes from the
     focal found, refining it once more.
@@ -320,7 +322,7 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
     trials, best_focal, best_key = [], None, None
     for g in FOCAL_STARTS:
         start = g * max(w, h)
-        rec = kmap.map([start, start, w / 2.0, h / 2.0], refine_focal=True, keyframes=subset)
+        rec = kmap.map([start, start, w / 2.0, h / 2.0], refine_focal=True, keyframes=subset, mapper=mapper)
         if rec is None:
             trials.append((start, None, None))
             continue
@@ -331,7 +333,8 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
         if best_key is None or key < best_key:
             best_focal, best_key = focal, key
         wanted = len(subset) if subset is not None else (len(names) if names is not None else 0)
-        if not all_starts and err <= DISTORTED_REPROJECTION_PX and rec.num_reg_images() >= 0.9 * wanted:
+        if not all_starts and err <= DISTORTED_REPROJECTION_PX and rec.num_reg_images() >= 0.9 * wanted \
+                and path_jump(rec) <= PATH_JUMP_RATIO:
             break
     return best_focal, trials
 
