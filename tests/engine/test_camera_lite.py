@@ -196,11 +196,21 @@ def test_focal_search_maps_a_matched_subset_and_stops_at_a_good_start():
 
     names = [f"{i:06d}.jpg" for i in range(0, 240, 3)]           # 80 keyframes
     kmap = _FakeMap(lambda start, kf, mapper: (500.0, 0.3))
-    focal, trials = lite.search_focal(kmap, (320, 180), names)
+    focal, trials, full = lite.search_focal(kmap, (320, 180), names)
     [(first, subset, _)] = kmap.calls                              # one start was enough
     assert first == pytest.approx(lite.FOCAL_STARTS[0] * 320)
     assert len(subset) <= lite.SEARCH_KEYFRAMES and subset == names[::4]   # a power-of-two stride
-    assert focal == 500.0 and len(trials) == 1
+    assert focal == 500.0 and len(trials) == 1 and full is None     # the caller maps all keyframes
+
+
+def test_focal_search_passes_over_an_implausible_focal():
+    from tram_engine.camera import lite
+
+    names = [f"{i:06d}.jpg" for i in range(20)]
+    runaway = lite.FOCAL_STARTS[0] * 320
+    kmap = _FakeMap(lambda start, kf, mapper: (25 * 320.0, 0.2) if start == runaway else (300.0, 0.3))
+    focal, trials, _ = lite.search_focal(kmap, (320, 180), names)
+    assert focal == 300.0 and trials[0][1] == 25 * 320.0           # a lower error, but no lens is that long
 
 
 def test_focal_search_goes_on_past_a_stalled_start():
@@ -209,11 +219,12 @@ def test_focal_search_goes_on_past_a_stalled_start():
     names = [f"{i:06d}.jpg" for i in range(40)]
     stalled = lite.FOCAL_STARTS[0] * 320
     kmap = _FakeMap(lambda start, kf, mapper: (0.7 * start, 1.1) if start == stalled else (400.0, 0.35))
-    focal, trials = lite.search_focal(kmap, (320, 180), names)
+    focal, trials, _ = lite.search_focal(kmap, (320, 180), names)
     assert [t[0] for t in trials[:2]] == pytest.approx([stalled, lite.FOCAL_STARTS[1] * 320])
     assert focal == 400.0
-    _, every = lite.search_focal(_FakeMap(lambda s, kf, mapper: (400.0, 0.35)), (320, 180), names, all_starts=True,
-                                 max_keyframes=None)
+    _, every, full = lite.search_focal(_FakeMap(lambda s, kf, mapper: (400.0, 0.35)), (320, 180), names,
+                                       all_starts=True, max_keyframes=None)
+    assert full is not None and full.n == 80                        # every keyframe: that map is the result
     assert len(every) == len(lite.FOCAL_STARTS)                     # the benchmark's baseline: no early stop
 
 
@@ -258,3 +269,44 @@ def test_keyframes_map_globally_and_fall_back_to_incremental_when_that_looks_wro
     # the incremental mapper alone, when asked for
     only = _FakeMap(lambda s, kf, mapper: (400.0, 1.0))
     assert lite.map_keyframes(only, K, mapper="incremental")[1:] == ("incremental", 1)
+
+
+@pytest.fixture(scope="module")
+def tiny_walk():
+    from tram_engine.bench import Scene, _frames, _masks, _scene
+
+    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
+    gt = _scene(Scene("tiny-walk", "walk-along", 48, 320, 180))
+    return gt, _frames(gt.video), _masks(gt)
+
+
+def test_focal_search_reuses_its_map_of_every_keyframe(tiny_walk):
+    from tram_engine.camera import lite
+
+    gt, frames, masks = tiny_walk
+    est = lite.estimate(frames, masks)
+    assert est.stats["maps"] == 0                      # no mapping after the search's own
+    assert abs(est.intrinsics[0] / gt.K[0, 0] - 1) <= 0.05
+
+
+def test_a_runaway_final_focal_gives_way_to_the_searched_one(tiny_walk, monkeypatch):
+    """With a subset searched, the map of every keyframe refines the focal once more; when that runs
+    far from the search's value (here forced: the map is made at 8x the focal), the search's focal
+    is held instead."""
+    from tram_engine.camera import lite
+
+    gt, frames, masks = tiny_walk
+    real_map, calls = lite._KeyframeMap.map, []
+
+    def runaway(self, K, refine_focal=False, seed=None, keyframes=None, mapper="incremental"):
+        calls.append((keyframes is None, refine_focal, K[0]))
+        if keyframes is None and refine_focal:
+            return real_map(self, [8 * K[0], 8 * K[1], K[2], K[3]], False, seed, None, mapper)
+        return real_map(self, K, refine_focal, seed, keyframes, mapper)
+
+    monkeypatch.setattr(lite._KeyframeMap, "map", runaway)
+    est = lite.estimate(frames, masks, options=lite.LiteOptions(search_keyframes=4))   # 320 px wide: scale 1
+    (all_kf, refined, searched), held = calls[-2], calls[-1]
+    assert all_kf and refined and held == (True, False, searched)   # the last map held the searched focal
+    assert any(t[1] == searched for t in est.stats["focal_trials"])
+    assert est.intrinsics[0] == pytest.approx(searched, rel=1e-9)

@@ -93,19 +93,29 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         reporter.progress("camera", 0, n, f"{len(kf)} keyframes")
         K_small = K0 * scale
         kmap = _KeyframeMap(pycolmap, work, images, small_masks, kf, K_small, options)
-        focal_trials = []
+        focal_trials, searched = [], None
         if search:
-            f_small, focal_trials = search_focal(kmap, (grays[0].shape[1], grays[0].shape[0]),
-                                                 [images[f] for f in kf], options.search_keyframes,
-                                                 options.search_all_starts, options.mapper)
+            f_small, focal_trials, searched = search_focal(kmap, (grays[0].shape[1], grays[0].shape[0]),
+                                                           [images[f] for f in kf], options.search_keyframes,
+                                                           options.search_all_starts, options.mapper)
             if f_small is not None:
                 w, h = grays[0].shape[1], grays[0].shape[0]
                 K_small = np.array([f_small, f_small, w / 2.0, h / 2.0])
-        rec, mapper, maps = map_keyframes(kmap, K_small, refine_focal=search, mapper=options.mapper,
-                                          seed=options.seed)
+        if searched is not None and map_is_sound(searched, len(kf)):
+            rec, mapper, maps = searched, options.mapper, 0     # the search already mapped every keyframe
+        else:
+            rec, mapper, maps = map_keyframes(kmap, K_small, refine_focal=search, mapper=options.mapper,
+                                              seed=options.seed)
+            refined = _pinhole_params(next(iter(rec.cameras.values())))[0] if rec is not None else K_small[0]
+            if search and abs(refined / K_small[0] - 1) > MAX_FINAL_FOCAL_CHANGE:
+                # Refining on every keyframe ran away from the search's focal (a few keyframes, little
+                # parallax): hold the search's value instead.
+                rec, mapper, more = map_keyframes(kmap, K_small, mapper=options.mapper, seed=options.seed)
+                maps += more
         if search and rec is not None:
             final = _pinhole_params(next(iter(rec.cameras.values())))[0]
-            focal_trials.append((K_small[0], final, rec.compute_mean_reprojection_error()))
+            if rec is not searched:
+                focal_trials.append((K_small[0], final, rec.compute_mean_reprojection_error()))
             reporter.progress("camera", 0, n, f"focal {final / scale:.0f} px")
         t_map = time.perf_counter()
         if rec is None or rec.num_reg_images() < 2:
@@ -292,6 +302,9 @@ class _KeyframeMap:
 # Starting focal lengths for the search, as multiples of max(W, H) (horizontal fields of view
 # from about 35 to 85 degrees), the likeliest first: phone and action-camera video is near 1.1.
 FOCAL_STARTS = (1.1, 0.8, 1.5, 0.55)
+# Focal lengths the search accepts, as multiples of max(W, H): horizontal fields of view from about
+# 14 to 127 degrees.
+FOCAL_RANGE = (0.25, 4.0)
 
 
 def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyframes: int | None = SEARCH_KEYFRAMES,
@@ -307,9 +320,10 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
     most keyframes with the lowest reprojection error wins, and the search stops at the first start
     that maps nearly every keyframe of the subset with a good error and no jump.
     max_keyframes None searches on all keyframes; all_starts tries every start (the slower search
-    this one replaced, kept as the benchmark's baseline). The caller maps all keyframes from the
-    focal found, refining it once more.
-    Returns (the focal, or None when no start mapped; the trials as (start, final, error)).
+    this one replaced, kept as the benchmark's baseline). With a subset, the caller maps all
+    keyframes from the focal found, refining it once more.
+    Returns (the focal, or None when no start mapped; the trials as (start, final, error); the best
+    map when the search mapped all keyframes, else None).
     """
     w, h = size_small
     names = list(keyframe_names) if keyframe_names is not None else None
@@ -319,7 +333,7 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
         # quadratic overlap), so only such a stride keeps the subset's keyframes matched to each other.
         stride = 2 ** int(np.ceil(np.log2(len(names) / max_keyframes)))
         subset = names[::stride]
-    trials, best_focal, best_key = [], None, None
+    trials, best, best_focal, best_key = [], None, None, None
     for g in FOCAL_STARTS:
         start = g * max(w, h)
         rec = kmap.map([start, start, w / 2.0, h / 2.0], refine_focal=True, keyframes=subset, mapper=mapper)
@@ -329,14 +343,16 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
         focal = _pinhole_params(next(iter(rec.cameras.values())))[0]
         err = rec.compute_mean_reprojection_error()
         trials.append((start, focal, err))
+        if not FOCAL_RANGE[0] <= focal / max(w, h) <= FOCAL_RANGE[1]:
+            continue      # ran off to a near-orthographic or fisheye focal: little parallax, not a lens
         key = (-rec.num_reg_images(), err)
         if best_key is None or key < best_key:
-            best_focal, best_key = focal, key
+            best, best_focal, best_key = rec, focal, key
         wanted = len(subset) if subset is not None else (len(names) if names is not None else 0)
         if not all_starts and err <= DISTORTED_REPROJECTION_PX and rec.num_reg_images() >= 0.9 * wanted \
                 and path_jump(rec) <= PATH_JUMP_RATIO:
             break
-    return best_focal, trials
+    return best_focal, trials, (best if subset is None else None)
 
 
 # A good video map reprojects to about 0.3 px here; a distorted one (a bad initial pair that
@@ -375,6 +391,24 @@ def path_jump(rec) -> float:
 MAP_ATTEMPTS = 4
 
 
+# The final map refines the search's focal once more; a larger change than this is a runaway.
+MAX_FINAL_FOCAL_CHANGE = 0.1
+
+
+def _map_key(rec, wanted: int):
+    """Ranks maps, smaller first: most of the keyframes, then undistorted, no jump, more keyframes, error."""
+    if rec is None:
+        return (True, True, True, 0, np.inf)
+    err, registered = rec.compute_mean_reprojection_error(), rec.num_reg_images()
+    return (registered < 0.9 * wanted, err > DISTORTED_REPROJECTION_PX, path_jump(rec) > PATH_JUMP_RATIO,
+            -registered, err)
+
+
+def map_is_sound(rec, wanted: int) -> bool:
+    """Every keyframe registered, not distorted, no jump."""
+    return _map_key(rec, wanted)[:4] == (False, False, False, -wanted)
+
+
 def map_keyframes(kmap: "_KeyframeMap", K_small, refine_focal: bool = False, mapper: str = "global",
                   seed: int = 0):
     """All keyframes. Global mapping (rotation averaging, then positions) has no initial pair to get
@@ -384,22 +418,14 @@ def map_keyframes(kmap: "_KeyframeMap", K_small, refine_focal: bool = False, map
     take turns, up to MAP_ATTEMPTS maps, and the best is kept. mapper "incremental" runs that one
     alone. Returns (map or None, the mapper that made it, the maps made)."""
     wanted = len(kmap.keyframes)
-
-    def key(r):   # most of the keyframes first, then undistorted, no jump, more keyframes, error
-        if r is None:
-            return (True, True, True, 0, np.inf)
-        err, registered = r.compute_mean_reprojection_error(), r.num_reg_images()
-        return (registered < 0.9 * wanted, err > DISTORTED_REPROJECTION_PX, path_jump(r) > PATH_JUMP_RATIO,
-                -registered, err)
-
     turns = ["incremental"] if mapper == "incremental" else ["global", "incremental"] * (MAP_ATTEMPTS // 2)
-    best, best_mapper, best_key = None, mapper, key(None)
+    best, best_mapper, best_key = None, mapper, _map_key(None, wanted)
     for attempt, name in enumerate(turns):
         rec = kmap.map(K_small, refine_focal=refine_focal, mapper=name, seed=seed + 1000 * (attempt // 2))
-        k = key(rec)
-        if k < best_key:
-            best, best_mapper, best_key = rec, name, k
-        if best_key[:4] == (False, False, False, -wanted):
+        key = _map_key(rec, wanted)
+        if key < best_key:
+            best, best_mapper, best_key = rec, name, key
+        if map_is_sound(best, wanted):
             break
     return best, best_mapper, attempt + 1
 
