@@ -310,3 +310,15 @@ def test_a_runaway_final_focal_gives_way_to_the_searched_one(tiny_walk, monkeypa
     assert all_kf and refined and held == (True, False, searched)   # the last map held the searched focal
     assert any(t[1] == searched for t in est.stats["focal_trials"])
     assert est.intrinsics[0] == pytest.approx(searched, rel=1e-9)
+
+
+def test_a_map_that_never_looks_sound_is_tried_four_times_and_flagged(tiny_walk, monkeypatch):
+    from tram_engine.camera import lite
+
+    gt, frames, masks = tiny_walk
+    monkeypatch.setattr(lite, "DISTORTED_REPROJECTION_PX", 0.0)     # every map now counts as distorted
+    K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
+    est = lite.estimate(frames, masks, intrinsics=K)
+    assert est.stats["maps"] == lite.MAP_ATTEMPTS
+    assert any("may be distorted" in w for w in est.warnings)
+    assert est.valid.all()                                           # the best map is still used

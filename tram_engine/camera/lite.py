@@ -140,6 +140,13 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         est = CameraEstimate(R=R_wc, t=C, intrinsics=K_src, valid=measured, start=start, image_size=(W0, H0),
                              static=False, focal_source=focal_source, keyframes=[f + start for f in kf],
                              points=points, keyframe_depths=depths)
+        _, distorted, jumps, *_ = _map_key(rec, len(kf))
+        if distorted:
+            est.warnings.append(f"the camera map reprojects at {rec.compute_mean_reprojection_error():.2f} px after "
+                                f"{maps} tries (a sound one is about 0.3 px): the trajectory may be distorted")
+        if jumps:
+            est.warnings.append(f"the camera path jumps between two keyframes after {maps} tries: the map may be "
+                                "split there")
         if missing:
             est.warnings.append(f"{len(missing)} keyframes were not registered by SfM (frames {missing[:10]}"
                                 f"{'...' if len(missing) > 10 else ''}); their poses come from tracking")
