@@ -365,7 +365,7 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
 # A good video map reprojects to about 0.3 px here; a distorted one (a bad initial pair that
 # bundle adjustment cannot undo) ends near 1 px with the same keyframes registered.
 DISTORTED_REPROJECTION_PX = 0.6
-# A video camera's speed changes smoothly; a global map split at a weak link shows one keyframe step
+# A video camera's speed changes smoothly; a global map split at one keyframe pair shows one step
 # 10-40x longer than the steps around it while reprojecting as well as a good map.
 PATH_JUMP_RATIO = 4.0
 
@@ -420,10 +420,10 @@ def map_keyframes(kmap: "_KeyframeMap", K_small, refine_focal: bool = False, map
                   seed: int = 0):
     """All keyframes. Global mapping (rotation averaging, then positions) has no initial pair to get
     wrong, and the incremental mapper's distorted maps on rendered video (0.4 m off at about 1 px)
-    come from one; but a global map can be split at one wrongly averaged rotation and rejoined with
-    a jump. While the map looks wrong (fewer keyframes, a distorted error or a jump), the mappers
-    take turns, up to MAP_ATTEMPTS maps, and the best is kept. mapper "incremental" runs that one
-    alone. Returns (map or None, the mapper that made it, the maps made)."""
+    come from one; but a global map can split at one keyframe pair and rejoin there with a jump.
+    While the map looks wrong (fewer keyframes, a distorted error or a jump), the mappers take
+    turns, up to MAP_ATTEMPTS maps, and the best is kept. mapper "incremental" runs that one alone.
+    Returns (map or None, the mapper that made it, the maps made)."""
     wanted = len(kmap.keyframes)
     turns = ["incremental"] if mapper == "incremental" else ["global", "incremental"] * (MAP_ATTEMPTS // 2)
     best, best_mapper, best_key = None, mapper, _map_key(None, wanted)
