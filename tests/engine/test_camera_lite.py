@@ -246,29 +246,35 @@ def test_keyframes_map_globally_and_fall_back_to_incremental_when_that_looks_wro
     from tram_engine.camera import lite
 
     K = [400, 400, 160, 90]
-    good = _FakeMap(lambda s, kf, mapper: (400.0, 0.3))
-    rec, used, maps = lite.map_keyframes(good, K)
+    good = _FakeMap(lambda s, kf, mapper: (400.0, 0.65))                       # real video's error level
+    rec, used, maps, reference = lite.map_keyframes(good, K)
     assert used == "global" and [c[2] for c in good.calls] == ["global"] and maps == 1   # a sound map is final
-    # a distorted global map: the incremental one is kept when it is sound
-    bad_global = _FakeMap(lambda s, kf, mapper: (400.0, 1.0 if mapper == "global" else 0.3))
-    rec, used, maps = lite.map_keyframes(bad_global, K)
+    assert reference == 0.65
+    # a global map with an error no sound map has: the incremental one is kept when it is sound
+    bad_global = _FakeMap(lambda s, kf, mapper: (400.0, 2.0 if mapper == "global" else 0.3))
+    rec, used, maps, _ = lite.map_keyframes(bad_global, K)
     assert used == "incremental" and rec.err == 0.3 and maps == 2
     # both wrong: the mappers take turns up to the limit, and the better map is kept
-    both_bad = _FakeMap(lambda s, kf, mapper: (400.0, 0.9 if mapper == "global" else 1.2))
-    _, used, maps = lite.map_keyframes(both_bad, K)
+    both_bad = _FakeMap(lambda s, kf, mapper: (400.0, 1.6 if mapper == "global" else 1.8))
+    _, used, maps, _ = lite.map_keyframes(both_bad, K)
     assert used == "global" and maps == lite.MAP_ATTEMPTS
     assert [c[2] for c in both_bad.calls] == ["global", "incremental"] * (lite.MAP_ATTEMPTS // 2)
-    # too few keyframes in the global map outweighs a distorted but complete incremental one
+    # too few keyframes in the global map outweighs a complete incremental one
     partial = _FakeMap(lambda s, kf, mapper: (400.0, 0.3, 50) if mapper == "global" else (400.0, 0.8))
     assert lite.map_keyframes(partial, K)[1] == "incremental"
-    # a global map that jumps along the path is not kept over a sound incremental one
+    # a global map that jumps along the path: a sound incremental map replaces it, but one that
+    # reprojects far worse than the global map of the same keyframes is bent, and tried again
     frames = [0, 4, 9, 12, 20, 27, 31, 40, 44, 52, 60, 63, 70]
-    jumping = _FakeMap(lambda s, kf, mapper: (400.0, 0.3, 13, _walk(frames, 6, 0.5) if mapper == "global"
-                                              else _walk(frames)), keyframes=13)
-    assert lite.map_keyframes(jumping, K)[1] == "incremental"
+
+    def jumping(incremental_error):
+        return _FakeMap(lambda s, kf, mapper: (400.0, 0.4, 13, _walk(frames, 6, 0.5)) if mapper == "global"
+                        else (400.0, incremental_error, 13, _walk(frames)), keyframes=13)
+
+    assert lite.map_keyframes(jumping(0.45), K)[1:3] == ("incremental", 2)
+    assert lite.map_keyframes(jumping(0.9), K)[2] == lite.MAP_ATTEMPTS
     # the incremental mapper alone, when asked for
     only = _FakeMap(lambda s, kf, mapper: (400.0, 1.0))
-    assert lite.map_keyframes(only, K, mapper="incremental")[1:] == ("incremental", 1)
+    assert lite.map_keyframes(only, K, mapper="incremental")[1:] == ("incremental", 1, None)
 
 
 @pytest.fixture(scope="module")
@@ -316,7 +322,7 @@ def test_a_map_that_never_looks_sound_is_tried_four_times_and_flagged(tiny_walk,
     from tram_engine.camera import lite
 
     gt, frames, masks = tiny_walk
-    monkeypatch.setattr(lite, "DISTORTED_REPROJECTION_PX", 0.0)     # every map now counts as distorted
+    monkeypatch.setattr(lite, "MAX_REPROJECTION_PX", 0.0)           # every map now counts as distorted
     K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
     est = lite.estimate(frames, masks, intrinsics=K)
     assert est.stats["maps"] == lite.MAP_ATTEMPTS

@@ -29,12 +29,13 @@ def test_masked_camera_is_accurate_whatever_the_seed(walk):
     K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
     incremental = lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(mapper="incremental", threads=1))
     assert ate(incremental.t, gt.cam_T)["rmse"] > 0.1
-    assert incremental.stats["reprojection_px"] > lite.DISTORTED_REPROJECTION_PX
     for seed in (0, 1, 2):
         est = lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(seed=seed, threads=1))
         assert est.valid.all() and len(est.t) == 240          # every frame has a measured pose
         assert ate(est.t, gt.cam_T)["rmse"] <= 0.005, seed
         assert est.stats["mapper"] == "global" and est.stats["maps"] == 1
+    # the bent map reprojects far worse than the global map of the same keyframes
+    assert incremental.stats["reprojection_px"] > lite.DISTORTED_OVER_GLOBAL * est.stats["reprojection_px"]
     # The scale module on a verified map: the scene's true depth on the keyframes SfM shares with it.
     depth = {int(k): d for k, d in zip(gt.keyframes, gt.depth)}
     apply_depth_scale(est, depth, masks, "depth:ground-truth")

@@ -101,16 +101,17 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             if f_small is not None:
                 w, h = grays[0].shape[1], grays[0].shape[0]
                 K_small = np.array([f_small, f_small, w / 2.0, h / 2.0])
+        reference = None
         if searched is not None and map_is_sound(searched, len(kf)):
             rec, mapper, maps = searched, options.mapper, 0     # the search already mapped every keyframe
         else:
-            rec, mapper, maps = map_keyframes(kmap, K_small, refine_focal=search, mapper=options.mapper,
-                                              seed=options.seed)
+            rec, mapper, maps, reference = map_keyframes(kmap, K_small, refine_focal=search, mapper=options.mapper,
+                                                         seed=options.seed)
             refined = _pinhole_params(next(iter(rec.cameras.values())))[0] if rec is not None else K_small[0]
             if search and abs(refined / K_small[0] - 1) > MAX_FINAL_FOCAL_CHANGE:
                 # Refining on every keyframe ran away from the search's focal (a few keyframes, little
                 # parallax): hold the search's value instead.
-                rec, mapper, more = map_keyframes(kmap, K_small, mapper=options.mapper, seed=options.seed)
+                rec, mapper, more, reference = map_keyframes(kmap, K_small, mapper=options.mapper, seed=options.seed)
                 maps += more
         if search and rec is not None:
             final = _pinhole_params(next(iter(rec.cameras.values())))[0]
@@ -140,10 +141,10 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         est = CameraEstimate(R=R_wc, t=C, intrinsics=K_src, valid=measured, start=start, image_size=(W0, H0),
                              static=False, focal_source=focal_source, keyframes=[f + start for f in kf],
                              points=points, keyframe_depths=depths)
-        _, distorted, jumps, *_ = _map_key(rec, len(kf))
+        _, distorted, jumps, *_ = _map_key(rec, len(kf), reference)
         if distorted:
             est.warnings.append(f"the camera map reprojects at {rec.compute_mean_reprojection_error():.2f} px after "
-                                f"{maps} tries (a sound one is about 0.3 px): the trajectory may be distorted")
+                                f"{maps} tries, more than a sound map would: the trajectory may be distorted")
         if jumps:
             est.warnings.append(f"the camera path jumps between two keyframes after {maps} tries: the map may be "
                                 "split there")
@@ -356,15 +357,20 @@ def search_focal(kmap: "_KeyframeMap", size_small, keyframe_names=None, max_keyf
         if best_key is None or key < best_key:
             best, best_focal, best_key = rec, focal, key
         wanted = len(subset) if subset is not None else (len(names) if names is not None else 0)
-        if not all_starts and err <= DISTORTED_REPROJECTION_PX and rec.num_reg_images() >= 0.9 * wanted \
+        if not all_starts and err <= GOOD_START_REPROJECTION_PX and rec.num_reg_images() >= 0.9 * wanted \
                 and path_jump(rec) <= PATH_JUMP_RATIO:
             break
     return best_focal, trials, (best if subset is None else None)
 
 
-# A good video map reprojects to about 0.3 px here; a distorted one (a bad initial pair that
-# bundle adjustment cannot undo) ends near 1 px with the same keyframes registered.
-DISTORTED_REPROJECTION_PX = 0.6
+# The focal search stops at the first start whose map reprojects at most this well (about 0.3 px
+# on rendered video; a start that stalls ends near 1 px).
+GOOD_START_REPROJECTION_PX = 0.6
+# No sound map reprojects worse than this (real video: 0.6-0.7 px, rendered: about 0.3 px).
+MAX_REPROJECTION_PX = 1.5
+# An incremental map of the same keyframes this much worse than a global one is bent (a bad initial
+# pair that bundle adjustment cannot undo: 0.57-1.14 px against 0.3-0.45 px for the global map).
+DISTORTED_OVER_GLOBAL = 1.5
 # A video camera's speed changes smoothly; a global map split at one keyframe pair shows one step
 # 10-40x longer than the steps around it while reprojecting as well as a good map.
 PATH_JUMP_RATIO = 4.0
@@ -402,18 +408,25 @@ MAP_ATTEMPTS = 4
 MAX_FINAL_FOCAL_CHANGE = 0.1
 
 
-def _map_key(rec, wanted: int):
-    """Ranks maps, smaller first: most of the keyframes, then undistorted, no jump, more keyframes, error."""
+def _map_key(rec, wanted: int, reference: float | None = None):
+    """Ranks maps, smaller first: most of the keyframes, then undistorted, no jump, more keyframes,
+    error. reference: the lowest error of a global map of these keyframes, the data's noise level."""
     if rec is None:
         return (True, True, True, 0, np.inf)
     err, registered = rec.compute_mean_reprojection_error(), rec.num_reg_images()
-    return (registered < 0.9 * wanted, err > DISTORTED_REPROJECTION_PX, path_jump(rec) > PATH_JUMP_RATIO,
-            -registered, err)
+    distorted = err > MAX_REPROJECTION_PX or (reference is not None and err > DISTORTED_OVER_GLOBAL * reference)
+    return (registered < 0.9 * wanted, distorted, path_jump(rec) > PATH_JUMP_RATIO, -registered, err)
 
 
-def map_is_sound(rec, wanted: int) -> bool:
+def map_is_sound(rec, wanted: int, reference: float | None = None) -> bool:
     """Every keyframe registered, not distorted, no jump."""
-    return _map_key(rec, wanted)[:4] == (False, False, False, -wanted)
+    return _map_key(rec, wanted, reference)[:4] == (False, False, False, -wanted)
+
+
+def _reference_error(made, wanted: int) -> float | None:
+    errors = [r.compute_mean_reprojection_error() for r, name in made
+              if name == "global" and r is not None and r.num_reg_images() >= 0.9 * wanted]
+    return min(errors) if errors else None
 
 
 def map_keyframes(kmap: "_KeyframeMap", K_small, refine_focal: bool = False, mapper: str = "global",
@@ -421,20 +434,21 @@ def map_keyframes(kmap: "_KeyframeMap", K_small, refine_focal: bool = False, map
     """All keyframes. Global mapping (rotation averaging, then positions) has no initial pair to get
     wrong, and the incremental mapper's distorted maps on rendered video (0.4 m off at about 1 px)
     come from one; but a global map can split at one keyframe pair and rejoin there with a jump.
-    While the map looks wrong (fewer keyframes, a distorted error or a jump), the mappers take
-    turns, up to MAP_ATTEMPTS maps, and the best is kept. mapper "incremental" runs that one alone.
-    Returns (map or None, the mapper that made it, the maps made)."""
+    While the map looks wrong (fewer keyframes, a jump, an error far above MAX_REPROJECTION_PX, or
+    an incremental map reprojecting much worse than a global one), the mappers take turns, up to
+    MAP_ATTEMPTS maps, and the best is kept. mapper "incremental" runs that one alone.
+    Returns (map or None, the mapper that made it, the maps made, the reference error or None)."""
     wanted = len(kmap.keyframes)
     turns = ["incremental"] if mapper == "incremental" else ["global", "incremental"] * (MAP_ATTEMPTS // 2)
-    best, best_mapper, best_key = None, mapper, _map_key(None, wanted)
+    made = []
     for attempt, name in enumerate(turns):
-        rec = kmap.map(K_small, refine_focal=refine_focal, mapper=name, seed=seed + 1000 * (attempt // 2))
-        key = _map_key(rec, wanted)
-        if key < best_key:
-            best, best_mapper, best_key = rec, name, key
-        if map_is_sound(best, wanted):
+        made.append((kmap.map(K_small, refine_focal=refine_focal, mapper=name, seed=seed + 1000 * (attempt // 2)),
+                     name))
+        reference = _reference_error(made, wanted)
+        best, best_mapper = min(made, key=lambda m: _map_key(m[0], wanted, reference))
+        if map_is_sound(best, wanted, reference):
             break
-    return best, best_mapper, attempt + 1
+    return best, best_mapper, len(made), reference
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
