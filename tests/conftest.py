@@ -21,6 +21,16 @@ def shared_data(*parts: str) -> Path:
     return path
 
 
+def rendered(scene, with_inputs: bool = False):
+    """A bench scene's ground truth, rendered once per machine and cached (skipped without the AMASS
+    sample that drives it); with_inputs: (gt, video frames, person masks)."""
+    from tram_engine.bench import _frames, _masks, _scene
+
+    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
+    gt = _scene(scene)
+    return (gt, _frames(gt.video), _masks(gt)) if with_inputs else gt
+
+
 @pytest.fixture
 def rng():
     import numpy as np

@@ -102,9 +102,8 @@ def bench_paper_camera(gt, paper: PaperModels) -> list[dict]:
 
     device = str(resolve_device(paper.device))
     frames, masks = _frames(gt.video), _masks(gt)
-    K = gt.K
     t0 = time.perf_counter()
-    est = estimate_camera(frames, masks, intrinsics=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], backend="paper",
+    est = estimate_camera(frames, masks, intrinsics=gt.intrinsics, backend="paper",
                           weights=Path(paper.models) / "droid.pth", device=device)
     seconds = time.perf_counter() - t0
     row = {"stage": "camera:paper", "frames": len(frames), "seconds": seconds, "fps": len(frames) / seconds,
@@ -123,7 +122,7 @@ def bench_paper_camera(gt, paper: PaperModels) -> list[dict]:
         row.update(stage=f"camera:paper+{paper.depth_model}", ate_s_m=ate_s(est.t, gt.cam_T)["rmse"],
                    scale_error_pct=scale_error_percent(est.t, gt.cam_T))
         # apply_depth_scale looks the ground truth up at its own keyframes (every 10th frame)
-        apply_depth_scale(truth, {int(k): d for k, d in zip(gt.keyframes, gt.depth)}, masks, "depth:ground-truth")
+        apply_depth_scale(truth, gt.depth_by_frame(), masks, "depth:ground-truth")
         rows.append({"stage": "camera:paper+gt-depth", "frames": len(frames), "ate_m": row["ate_m"],
                      "ate_s_m": ate_s(truth.t, gt.cam_T)["rmse"],
                      "scale_error_pct": scale_error_percent(truth.t, gt.cam_T)})
@@ -138,14 +137,13 @@ def bench_camera(gt, baseline: bool, focal_search: bool = True) -> list[dict]:
 
     frames = _frames(gt.video)
     K = gt.K
-    intr = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
     rows = []
     runs = [("masked", _masks(gt), None)]
     if baseline:
         runs += [("unmasked", None, None), ("masked-incremental", _masks(gt), LiteOptions(mapper="incremental"))]
     for label, masks, options in runs:
         t0 = time.perf_counter()
-        est = estimate_camera(frames, masks, intrinsics=intr, lite_options=options)
+        est = estimate_camera(frames, masks, intrinsics=gt.intrinsics, lite_options=options)
         seconds = time.perf_counter() - t0
         row = {"stage": f"camera:{label}", "frames": len(frames), "seconds": seconds,
                "fps": len(frames) / seconds, "static": est.static, "mapper": est.stats.get("mapper"),
@@ -154,8 +152,7 @@ def bench_camera(gt, baseline: bool, focal_search: bool = True) -> list[dict]:
             row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
             row["rre_deg"] = relative_rotation_error(est.R, gt.cam_R)["mean"]
             if label == "masked":
-                depth = {int(k): d for k, d in zip(gt.keyframes, gt.depth)}
-                apply_depth_scale(est, depth, masks, "depth:ground-truth")
+                apply_depth_scale(est, gt.depth_by_frame(), masks, "depth:ground-truth")
                 row["ate_s_m"] = ate_s(est.t, gt.cam_T)["rmse"]
                 row["scale_error_pct"] = scale_error_percent(est.t, gt.cam_T)
         rows.append(row)

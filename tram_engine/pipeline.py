@@ -52,12 +52,12 @@ class ReconstructOptions:
     depth_model: str = "zoedepth"    # paper metric scale: a tram_engine.depth model, or "none" (scale from people)
     camera_backend: str | None = None   # per-stage override of `backend` (e.g. VIMO with the lite camera)
     body_backend: str | None = None
-
-    def stage_backend(self, stage: str) -> str:
-        return {"camera": self.camera_backend, "body": self.body_backend}.get(stage) or self.backend
     models: str | None = None
     cache_dir: str | None = None
     min_detected_fraction: float = 0.2
+
+    def stage_backend(self, stage: str) -> str:
+        return {"camera": self.camera_backend, "body": self.body_backend}.get(stage) or self.backend
 
 
 def _key(*parts) -> str:

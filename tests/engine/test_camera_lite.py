@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import shared_data
+from conftest import rendered, shared_data
 from tram_engine.bench import load_sevenscenes
 from tram_engine.camera import estimate_camera
 from tram_engine.camera.keyframes import select_keyframes
@@ -159,7 +159,7 @@ class _FakeMap:
         self.converge, self.calls = converge, []
         self.keyframes = [f"{i:06d}.jpg" for i in range(keyframes)]
 
-    def map(self, K, refine_focal=False, seed=None, keyframes=None, mapper="incremental"):
+    def map(self, K, refine_focal=False, seed=None, keyframes=None, mapper="global"):
         self.calls.append((K[0], keyframes, mapper))
         focal, err, *more = self.converge(K[0], keyframes, mapper)
         n = more[0] if more and more[0] is not None else (len(keyframes) if keyframes is not None
@@ -279,11 +279,9 @@ def test_keyframes_map_globally_and_fall_back_to_incremental_when_that_looks_wro
 
 @pytest.fixture(scope="module")
 def tiny_walk():
-    from tram_engine.bench import Scene, _frames, _masks, _scene
+    from tram_engine.bench import SUITES
 
-    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
-    gt = _scene(Scene("tiny-walk", "walk-along", 48, 320, 180))
-    return gt, _frames(gt.video), _masks(gt)
+    return rendered(SUITES["ci"][0], with_inputs=True)
 
 
 def test_focal_search_reuses_its_map_of_every_keyframe(tiny_walk):
@@ -301,10 +299,10 @@ def test_a_runaway_final_focal_gives_way_to_the_searched_one(tiny_walk, monkeypa
     is held instead."""
     from tram_engine.camera import lite
 
-    gt, frames, masks = tiny_walk
+    _, frames, masks = tiny_walk
     real_map, calls = lite._KeyframeMap.map, []
 
-    def runaway(self, K, refine_focal=False, seed=None, keyframes=None, mapper="incremental"):
+    def runaway(self, K, refine_focal=False, seed=None, keyframes=None, mapper="global"):
         calls.append((keyframes is None, refine_focal, K[0]))
         if keyframes is None and refine_focal:
             return real_map(self, [8 * K[0], 8 * K[1], K[2], K[3]], False, seed, None, mapper)
@@ -323,8 +321,7 @@ def test_a_map_that_never_looks_sound_is_tried_four_times_and_flagged(tiny_walk,
 
     gt, frames, masks = tiny_walk
     monkeypatch.setattr(lite, "MAX_REPROJECTION_PX", 0.0)           # every map now counts as distorted
-    K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
-    est = lite.estimate(frames, masks, intrinsics=K)
+    est = lite.estimate(frames, masks, intrinsics=gt.intrinsics)
     assert est.stats["maps"] == lite.MAP_ATTEMPTS
     assert any("may be distorted" in w for w in est.warnings)
     assert est.valid.all()                                           # the best map is still used

@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import shared_data
-from tram_engine.bench import Scene, _frames, _scene
+from conftest import rendered
+from tram_engine.bench import Scene, _frames
 from tram_engine.camera.base import CameraEstimate
 from tram_engine.depth.camera_scale import scale_camera_from_depth, slam_image_size
 from tram_engine.depth.standin import Corruption, CorruptedTruthDepth
@@ -23,8 +23,7 @@ S_TRUE = 0.37          # metres per SLAM unit: slam depth = true depth / S_TRUE
 
 @pytest.fixture(scope="module")
 def scene():
-    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
-    gt = _scene(Scene("tiny-walk", "walk-along", 48, 320, 180))
+    gt = rendered(Scene("tiny-walk", "walk-along", 48, 320, 180))
     return gt, _frames(gt.video)
 
 
@@ -100,8 +99,7 @@ def test_without_the_person_mask_the_scale_is_worse(scene):
 
 @pytest.mark.slow
 def test_full_walk_along_24_keyframes():
-    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
-    gt = _scene(Scene("walk-along", "walk-along", 240, 640, 360))
+    gt = rendered(Scene("walk-along", "walk-along", 240, 640, 360))
     est, _, truth = run_scale(gt, _frames(gt.video))
     assert len(truth) == 24
     assert scale_error_percent(est.t, gt.cam_T) <= 3.0

@@ -50,7 +50,7 @@ def scene():
     G = lie.compose(G_world, lie.inverse(G_world[:1]).expand_as(G_world))
     depth = torch.tensor(gt.depth[:, ::8, ::8][:, :H8, :W8], dtype=D)
     assert (depth > 0).all()
-    K = (torch.tensor([gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]], dtype=D) / 8).repeat(len(kf), 1)
+    K = (torch.tensor(gt.intrinsics, dtype=D) / 8).repeat(len(kf), 1)
     person = torch.zeros(len(kf), H8, W8, dtype=torch.bool)
     for n, f in enumerate(kf):
         cells = torch.tensor(gt.masks[f, ::8, ::8][:H8, :W8] > 0)

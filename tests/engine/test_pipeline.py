@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from conftest import shared_data
+from conftest import rendered, shared_data
 from tram_engine.contract import load_result
 from tram_engine.world.contacts import check_consistency, sole_heights
 
@@ -126,7 +126,7 @@ def test_paper_scale_comes_from_the_depth_model(tmp_path, monkeypatch):
     import torch
 
     from helpers.synthetic import synthetic_smpl_arrays, write_smpl_pkl
-    from tram_engine.bench import SUITES, _scene
+    from tram_engine.bench import SUITES
     from tram_engine.body.vimo import TINY, VIMO
     from tram_engine.depth import backends
     from tram_engine.depth.base import DepthBackend
@@ -141,8 +141,7 @@ def test_paper_scale_comes_from_the_depth_model(tmp_path, monkeypatch):
             self.calls += len(images)
             return np.full(images.shape[:3], 4.0, np.float32)
 
-    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
-    gt = _scene(SUITES["ci"][0])
+    gt = rendered(SUITES["ci"][0])
     flat = FlatDepth()
     monkeypatch.setattr(backends, "open_depth_backend", lambda *a, **k: flat)
     models = tmp_path / "models"

@@ -6,8 +6,8 @@ Renders once per machine (about 80 s, then cached by settings hash); the runs ta
 import numpy as np
 import pytest
 
-from conftest import shared_data
-from tram_engine.bench import Scene, _frames, _masks, _scene, bench_pipeline
+from conftest import rendered
+from tram_engine.bench import Scene, bench_pipeline
 from tram_engine.camera import estimate_camera, lite
 from tram_engine.camera.pipeline import apply_depth_scale
 from tram_engine.metrics.camera import ate, scale_error_percent
@@ -17,16 +17,14 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def walk():
-    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
-    gt = _scene(Scene("walk-along", "walk-along", 240, 640, 360))
-    return gt, _frames(gt.video), _masks(gt)
+    return rendered(Scene("walk-along", "walk-along", 240, 640, 360), with_inputs=True)
 
 
 def test_masked_camera_is_accurate_whatever_the_seed(walk):
     """COLMAP's incremental mapper distorts this scene's map from seed 0 (0.2 m off at about 1.1 px;
     one thread makes each seed repeatable); the global map, the default, is right from every seed."""
     gt, frames, masks = walk
-    K = [gt.K[0, 0], gt.K[1, 1], gt.K[0, 2], gt.K[1, 2]]
+    K = gt.intrinsics
     incremental = lite.estimate(frames, masks, intrinsics=K, options=lite.LiteOptions(mapper="incremental", threads=1))
     assert ate(incremental.t, gt.cam_T)["rmse"] > 0.1
     for seed in (0, 1, 2):
@@ -37,8 +35,7 @@ def test_masked_camera_is_accurate_whatever_the_seed(walk):
     # the bent map reprojects far worse than the global map of the same keyframes
     assert incremental.stats["reprojection_px"] > lite.DISTORTED_OVER_GLOBAL * est.stats["reprojection_px"]
     # The scale module on a verified map: the scene's true depth on the keyframes SfM shares with it.
-    depth = {int(k): d for k, d in zip(gt.keyframes, gt.depth)}
-    apply_depth_scale(est, depth, masks, "depth:ground-truth")
+    apply_depth_scale(est, gt.depth_by_frame(), masks, "depth:ground-truth")
     assert scale_error_percent(est.t, gt.cam_T) <= 3.0
 
 

@@ -257,7 +257,7 @@ class _KeyframeMap:
         self.runs = 0
 
     def map(self, K_small, refine_focal: bool = False, seed: int | None = None, keyframes=None,
-            mapper: str = "incremental"):
+            mapper: str = "global"):
         """Map with the camera set to K_small (of the given keyframe names only, when given), by
         `mapper` ("incremental" or "global"); the largest model or None."""
         pycolmap = self.pycolmap

@@ -177,6 +177,15 @@ class GroundTruth:
         return int(self.masks.shape[2]), int(self.masks.shape[1])
 
     @property
+    def intrinsics(self) -> list[float]:
+        """[fx, fy, cx, cy], as the camera backends take them."""
+        return [float(self.K[0, 0]), float(self.K[1, 1]), float(self.K[0, 2]), float(self.K[1, 2])]
+
+    def depth_by_frame(self) -> dict[int, np.ndarray]:
+        """The keyframes' depth maps by frame index, as the depth scale takes them."""
+        return {int(k): d for k, d in zip(self.keyframes, self.depth)}
+
+    @property
     def video(self) -> Path:
         return self.path / "video.mp4"
 
