@@ -7,8 +7,9 @@ import bpy
 from helpers.blender_scene import pose_heads_world
 from helpers.synthetic import random_result, random_rotations
 from tram_blender.cleanup import feet, filters
-from tram_blender.cleanup.bake import CleanupOptions, cleanup, store_contacts
+from tram_blender.cleanup.bake import CleanupOptions, cleanup
 from tram_blender.scene.actions import object_fcurves
+from tram_blender.scene.take_props import store_contacts
 from tram_blender.scene.build import BuildOptions, build_take
 from tram_engine.geometry import matrix_to_quat, quat_to_matrix, rotation_angle
 from tram_engine.metrics.human import foot_sliding

@@ -217,7 +217,7 @@ def test_result_file_to_scene_through_disk(clean_scene, rng, tmp_path):
 
 
 def test_contact_flags_travel_with_the_armature(clean_scene, rng):
-    from tram_blender.cleanup.bake import stored_contacts
+    from tram_blender.scene.take_props import stored_contacts
 
     result = random_result(rng, num_frames=20, num_people=1)
     person = result.people[0]

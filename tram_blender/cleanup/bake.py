@@ -9,10 +9,9 @@ import numpy as np
 from .._engine import geometry
 from ..retarget import bake as rbake
 from ..retarget import solve
+from ..scene.take_props import stored_contacts
 from . import feet, filters
 
-CONTACTS_PROP = "tram_contacts"            # flat [left, right] per frame, 0/1
-CONTACT_FRAMES_PROP = "tram_contact_frames"
 SIDES = (("left_hip", "left_knee", "left_ankle", "left_foot"), ("right_hip", "right_knee", "right_ankle", "right_foot"))
 
 
@@ -24,26 +23,6 @@ class CleanupOptions:
     filter_method: str = "butterworth"
     floor_snap: bool = False
     floor: float = 0.0               # world z of the floor
-
-
-def store_contacts(obj, frames, contacts) -> None:
-    """Keep a take's contact flags on its armature (scene frames), for foot locking later."""
-    obj[CONTACT_FRAMES_PROP] = [int(f) for f in frames]
-    obj[CONTACTS_PROP] = [int(v) for v in np.asarray(contacts, dtype=bool).reshape(-1)]
-
-
-def stored_contacts(obj, frames) -> np.ndarray | None:
-    """(F,2) contacts at these scene frames (False where the take had no estimate), or None."""
-    if CONTACTS_PROP not in obj or CONTACT_FRAMES_PROP not in obj:
-        return None
-    keyed = np.asarray(list(obj[CONTACT_FRAMES_PROP]), dtype=np.int64)
-    flags = np.asarray(list(obj[CONTACTS_PROP]), dtype=bool).reshape(-1, 2)
-    out = np.zeros((len(frames), 2), dtype=bool)
-    lookup = {int(f): i for i, f in enumerate(keyed)}
-    for i, f in enumerate(frames):
-        if int(f) in lookup:
-            out[i] = flags[lookup[int(f)]]
-    return out
 
 
 def _heads(pose, index):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty, StringProperty
 
-from ..scene.build import TAKE_PROP
+from ..scene.take_props import TAKE_PROP
 from ..scene.export import bvh_paths, export_bvh, export_fbx
 
 

@@ -6,7 +6,7 @@ import bpy
 from bpy.props import BoolProperty, StringProperty
 
 from ..retarget import bake, maps
-from ..scene.build import TAKE_PROP
+from ..scene.take_props import TAKE_PROP
 
 
 def _active_armature(op, context):

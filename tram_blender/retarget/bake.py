@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 
 from ..scene.actions import ActionWriter
-from ..scene.build import TAKE_PROP
+from ..scene.take_props import TAKE_PROP
 from . import maps, solve
 
 MAP_PROP = "tram_bone_map"

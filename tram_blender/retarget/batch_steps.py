@@ -11,8 +11,9 @@ from pathlib import Path
 
 import bpy
 
-from ..cleanup.bake import CleanupOptions, cleanup, store_contacts
+from ..cleanup.bake import CleanupOptions, cleanup
 from ..scene import export
+from ..scene.take_props import store_contacts
 from . import bake, maps
 
 

@@ -18,8 +18,8 @@ from mathutils import Matrix
 from .._engine import skeleton
 from . import rig_math
 from .actions import ActionWriter
+from .take_props import TAKE_PROP, store_contacts
 
-TAKE_PROP = "tram_take"
 NAMES = skeleton.SMPL_JOINT_NAMES
 
 
@@ -221,8 +221,6 @@ def _build_armature(context, person, take, collection, options, created):
     for j, bone_name in enumerate(NAMES):
         writer.write(f'pose.bones["{bone_name}"].rotation_quaternion', frames, quats[:, j], group=bone_name)
     writer.write(f'pose.bones["{NAMES[0]}"].location', frames, root_loc, group=NAMES[0])
-    from ..cleanup.bake import store_contacts    # late: clean-up builds on this module
-
     store_contacts(obj, frames, person.contacts)     # foot locking in the panel reads them
     arm.display_type = "STICK"
     obj.show_in_front = True
