@@ -2,7 +2,8 @@
 
 Inside the installed extension, tram_engine is a sibling sub-package (bl_ext.<repo>.<id>.tram_engine);
 in a checkout, tests and `python -m tram_blender.batch`, it is the top-level tram_engine.
-Never imports torch: only contract, geometry, skeleton, conventions, world and the SMPL file reader.
+Never imports torch: only contract, geometry, skeleton, conventions, world, the TRAM folder importer
+and the SMPL file reader.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ _base = f"{_parent}.tram_engine" if _parent else "tram_engine"
 
 engine = importlib.import_module(_base)
 contract = importlib.import_module(f"{_base}.contract")
-official = importlib.import_module(f"{_base}.contract.official")
+official = importlib.import_module(f"{_base}.importers.official")
 geometry = importlib.import_module(f"{_base}.geometry")
 skeleton = importlib.import_module(f"{_base}.skeleton")
 conventions = importlib.import_module(f"{_base}.conventions")

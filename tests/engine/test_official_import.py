@@ -8,7 +8,7 @@ import pytest
 from helpers.synthetic import synthetic_smpl_arrays, write_official_folder, write_smpl_pkl
 from tram_engine.body.smpl_model import SmplModelError, load_smpl_model
 from tram_engine.contract import ResultFileError, load_result, save_result
-from tram_engine.contract.official import import_official_folder, jpeg_size
+from tram_engine.importers.official import import_official_folder, jpeg_size
 from tram_engine.skeleton import SMPL_PARENTS
 from tram_engine.world.compose import SOLE_BELOW_FOOT_JOINTS_M
 
@@ -140,7 +140,7 @@ def test_import_runs_without_torch(tmp_path, rng):
     write_official_folder(folder, rng)
     script = (
         "import sys; sys.modules['torch'] = None\n"
-        "from tram_engine.contract.official import import_official_folder\n"
+        "from tram_engine.importers.official import import_official_folder\n"
         f"r = import_official_folder({str(folder)!r}, fps=24.0)\n"
         "print(len(r.people), r.people[0].joints_world.shape)\n"
     )

@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..contract.safe_pickle import load_npy_object
+from ..contract.schema import CameraTrack, Result, ResultFileError, Source
 from ..conventions import A_FIRST_CAMERA, A_YUP
 from ..geometry import quat_to_matrix
 from ..skeleton import template_rest_joints
 from ..world.compose import compose_person, floor_height_from_feet, shift_result_vertically
-from .safe_pickle import load_npy_object
-from .schema import CameraTrack, Result, ResultFileError, Source
 
 _TRACK_FILE = re.compile(r"^(?:hps|vimo)_track_(\d+)\.npy$")
 
