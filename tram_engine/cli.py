@@ -37,7 +37,7 @@ def _cmd_eval_traj(args) -> int:
 
 def _cmd_import_tram(args) -> int:
     from .contract import format_summary, save_result, summarize
-    from .contract.official import import_official_folder
+    from .importers.official import import_official_folder
 
     fps, width, height, video = args.fps, None, None, args.video
     if video:
@@ -176,6 +176,8 @@ def _cmd_reconstruct(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+    if args.suite == "real":
+        return _bench_real(args)
     from .bench import format_table, run_suite, to_json
 
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
@@ -188,6 +190,19 @@ def _cmd_bench(args) -> int:
     rows = run_suite(args.suite, stages=stages, baseline=args.baseline,
                      log=(lambda m: print(m, file=sys.stderr)), paper=paper)
     print(to_json(rows) if args.json else format_table(rows))
+    return 0
+
+
+def _bench_real(args) -> int:
+    from .bench_real import format_table, run_bench, to_json
+
+    if not args.data:
+        raise ValueError("tram bench real needs --data DIR (a folder of videos or frame folders)")
+    runs = run_bench(args.data, end=args.end or None, work=args.work, pictures=args.pictures,
+                     log=lambda m: print(m, file=sys.stderr))
+    print(to_json(runs) if args.json else format_table(runs))
+    if args.pictures:
+        print(f"pictures in {args.pictures}", file=sys.stderr)
     return 0
 
 
@@ -346,8 +361,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_reconstruct)
 
     p = sub.add_parser("bench", help="measure the stages on rendered ground-truth scenes and real data")
-    p.add_argument("suite", choices=("ci", "default", "masking"),
-                   help="ci: tiny scenes (CI); default: full-size scenes; masking: masked vs unmasked over seeds")
+    p.add_argument("suite", choices=("ci", "default", "masking", "real"),
+                   help="ci: tiny scenes (CI); default: full-size scenes; masking: masked vs unmasked over seeds; "
+                        "real: `tram reconstruct` on real clips (--data), judged by physics")
+    p.add_argument("--data", action="append", help="real: a folder of clips (videos or frame folders); repeatable")
+    p.add_argument("--end", type=int, default=0, help="real: at most this many frames per clip (0 = all)")
+    p.add_argument("--pictures", help="real: write one picture per clip (skeletons through the camera, top view)")
+    p.add_argument("--work", help="real: keep each clip's result and stage cache here (default: a temporary folder)")
     p.add_argument("--stages", default="camera,pipeline", help="comma-separated: camera, pipeline")
     p.add_argument("--baseline", action="store_true",
                    help="also run the camera without person masks, and the exhaustive focal search")

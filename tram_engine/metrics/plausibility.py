@@ -1,0 +1,330 @@
+"""Physical plausibility of a result without ground truth (numpy only: the extension imports it).
+
+Real footage has no ground truth, but a result can still be judged: people have human sizes and
+speeds, planted feet rest on the floor, handheld cameras move like people, a phone has a phone's
+field of view, and the body drawn through the camera lands on the person in the picture.
+
+`measure(result, keypoints)` gives the numbers, `judge(numbers, warnings)` checks each against
+`LIMITS`; a failing check whose subject the result already warned about is "warned", else "silent".
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..conventions import project_points
+from ..skeleton import ABOVE_SOLE, frame_runs, template_rest_joints
+
+SPEED_WINDOW_S = 1.0 / 6.0       # speeds over this span: per-frame depth jitter of a monocular body averages out
+PLANTED_SPEED_MPS = 0.3          # a foot slower than this is planted, whatever its height
+HEAD_JOINT, PELVIS = 15, 0
+FEET = ((7, 10), (8, 11))        # (ankle, toe), left and right
+_TEMPLATE = template_rest_joints()
+_TEMPLATE_STATURE_M = 1.70       # template_rest_joints()'s stature
+
+
+def _sole_span(rest_joints: np.ndarray) -> float:
+    """Head joint above the lowest sole, on a rest skeleton (SMPL canonical frame, Y up)."""
+    sole = min(rest_joints[j, 1] - ABOVE_SOLE[j] for j in ABOVE_SOLE)
+    return float(rest_joints[HEAD_JOINT, 1] - sole)
+
+
+def stature(rest_joints: np.ndarray) -> float:
+    """Head-to-foot height of a rest skeleton: its head-to-sole span in the template's proportion
+    (the crown sits above SMPL's head joint)."""
+    return _sole_span(np.asarray(rest_joints, float)) * _TEMPLATE_STATURE_M / _sole_span(_TEMPLATE)
+
+
+def windowed_speed(points: np.ndarray, frames: np.ndarray, fps: float, window_s: float = SPEED_WINDOW_S):
+    """(M,) speed in m/s of points (M,3) over a centred window, within runs of consecutive frames
+    (NaN on a run of one frame)."""
+    half = max(1, int(round(0.5 * window_s * fps)))
+    speed = np.full(len(points), np.nan)
+    for run in frame_runs(np.asarray(frames)):
+        n = run.stop - run.start
+        if n < 2:
+            continue
+        i = np.arange(n)
+        a, b = np.maximum(i - half, 0), np.minimum(i + half, n - 1)
+        seg = points[run]
+        speed[run] = np.linalg.norm(seg[b] - seg[a], axis=1) * fps / (b - a)
+    return speed
+
+
+def _percentiles(values: np.ndarray) -> tuple[float | None, float | None]:
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return None, None
+    return float(np.median(values)), float(np.percentile(values, 95))
+
+
+@dataclass
+class Keypoints2D:
+    """A detector's 2D keypoints of one person, on SMPL joints: frames (M,), uv (M,J,2) source
+    pixels, visibility (M,J) 0..1, joints (J,) the SMPL joint index of each column."""
+    frames: np.ndarray
+    uv: np.ndarray
+    visibility: np.ndarray
+    joints: tuple
+
+
+def _planted_feet(joints_world: np.ndarray, frames: np.ndarray, fps: float):
+    """Per frame: is the slower foot planted (by speed alone), and that foot's sole height."""
+    speeds, heights = [], []
+    for ankle, toe in FEET:
+        speeds.append(np.fmax(windowed_speed(joints_world[:, ankle], frames, fps),
+                              windowed_speed(joints_world[:, toe], frames, fps)))
+        heights.append(np.minimum(joints_world[:, ankle, 2] - ABOVE_SOLE[ankle],
+                                  joints_world[:, toe, 2] - ABOVE_SOLE[toe]))
+    speeds, heights = np.stack(speeds, 1), np.stack(heights, 1)
+    slower = np.argmin(np.where(np.isfinite(speeds), speeds, np.inf), axis=1)
+    rows = np.arange(len(frames))
+    planted = speeds[rows, slower] < PLANTED_SPEED_MPS
+    return planted, heights[rows, slower]
+
+
+def _reprojection(person, camera, rows: np.ndarray, keypoints: Keypoints2D) -> tuple[float | None, float | None]:
+    """Median distance (px, and % of the keypoints' box height) between the body's joints drawn
+    through the camera and the detector's keypoints with visibility > 0.5."""
+    where = {int(f): k for k, f in enumerate(person.frames)}
+    pairs = [(k, where[int(f)]) for k, f in enumerate(keypoints.frames) if int(f) in where]
+    if not pairs:
+        return None, None
+    kp, body = np.array(pairs).T
+    joints = list(keypoints.joints)
+    cam_rows = rows[body]
+    drawn = project_points(person.joints_world[body][:, joints], camera.R[cam_rows], camera.t[cam_rows],
+                           camera.intrinsics)
+    uv, vis = keypoints.uv[kp], keypoints.visibility[kp]
+    seen = vis > 0.5
+    if not seen.any():
+        return None, None
+    error = np.linalg.norm(drawn - uv, axis=-1)
+    box_h = np.array([np.ptp(u[s, 1]) if s.sum() >= 2 else np.nan for u, s in zip(uv, seen)])
+    frac = error / np.maximum(box_h[:, None], 1.0)
+    ok = seen & np.isfinite(frac)
+    return float(np.median(error[ok])), float(100 * np.median(frac[ok]))
+
+
+def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict:
+    s, camera = result.source, result.camera
+    frames = np.asarray(person.frames)
+    rows = frames - s.frame_range[0]
+    fps = float(s.fps or 30.0)
+    out = {"id": int(person.track_id), "name": person.name, "frames": int(len(frames)),
+           "coverage": len(frames) / max(s.num_frames, 1), "height_m": stature(person.rest_joints)}
+    if len(frames) < 2:
+        return out
+    out["root_speed_median_mps"], out["root_speed_p95_mps"] = _percentiles(
+        windowed_speed(person.joints_world[:, PELVIS], frames, fps))
+    planted, sole = _planted_feet(person.joints_world, frames, fps)
+    out["contact_share"] = float(planted.mean())
+    if planted.any():
+        out["contact_foot_height_m"] = float(np.median(sole[planted]))
+        out["contact_within_10cm"] = float(np.mean(np.abs(sole[planted]) <= 0.10))
+    root_uv = project_points(person.joints_world[:, None, PELVIS], camera.R[rows], camera.t[rows],
+                             camera.intrinsics)[:, 0]
+    consecutive = np.diff(frames) == 1
+    if consecutive.any():
+        jumps = np.linalg.norm(np.diff(root_uv, axis=0), axis=1)[consecutive]
+        out["root_jump_pct_width"] = float(100 * np.nanmax(jumps) / s.width) if np.isfinite(jumps).any() else None
+    if keypoints is not None:
+        out["reprojection_px"], out["reprojection_pct_box"] = _reprojection(person, camera, rows, keypoints)
+    return out
+
+
+def camera_motion_class(result) -> str:
+    """What the camera stage said (its stats' motion class where it has one), else static/moving."""
+    stats = result.extra.get("camera_stats", {}) if isinstance(result.extra, dict) else {}
+    if result.camera.static:
+        return "static"
+    return str(stats.get("motion_class", "moving"))
+
+
+def measure_camera(result) -> dict:
+    s, c = result.source, result.camera
+    fps = float(s.fps or 30.0)
+    fx, fy = float(c.intrinsics[0]), float(c.intrinsics[1])
+    forward = c.R[:, :, 2]                    # the optical axis (OpenCV z) in the world
+    out = {"motion": camera_motion_class(result), "registered": float(np.mean(c.valid)),
+           "path_m": float(np.linalg.norm(np.diff(c.t, axis=0), axis=1).sum()) if len(c.t) > 1 else 0.0,
+           "fx": fx, "fy": fy, "fx_over_fy": fx / fy if fy else float("inf"),
+           "hfov_deg": float(np.degrees(2 * np.arctan(0.5 * s.width / fx))) if fx > 0 else None,
+           "height_m": float(np.median(c.t[:, 2])),
+           "pitch_deg": float(np.degrees(np.median(np.arcsin(np.clip(forward[:, 2], -1, 1))))),
+           "scale": float(c.scale), "scale_source": c.scale_source, "focal_source": c.focal_source}
+    out["speed_median_mps"], out["speed_p95_mps"] = _percentiles(
+        windowed_speed(c.t, np.arange(len(c.t)), fps)) if len(c.t) > 1 else (None, None)
+    cues = scale_cues(result)
+    out["scale_cues"] = cues
+    if len(cues) >= 2:
+        values = np.array(list(cues.values()))
+        out["scale_spread"] = float(values.max() / values.min())
+    return out
+
+
+def scale_cues(result) -> dict:
+    """Every metric-scale cue the result recorded (name -> scale factor)."""
+    info = result.extra.get("scale", {}) if isinstance(result.extra, dict) else {}
+    cues = {name: float(info[key]) for name, key in (("floor", "floor_scale"), ("planted_feet", "sliding_scale"))
+            if isinstance(info.get(key), (int, float)) and info[key] > 0}
+    for name, value in (info.get("cues") or {}).items():
+        if isinstance(value, (int, float)) and value > 0:
+            cues[name] = float(value)
+    if str(result.camera.scale_source).startswith("depth:"):
+        cues["depth"] = float(result.camera.scale)
+    return cues
+
+
+def measure(result, keypoints: dict | None = None) -> dict:
+    """keypoints: track id -> Keypoints2D, where the detector's keypoints are at hand."""
+    keypoints = keypoints or {}
+    return {"take": result.take, "frames": result.source.num_frames, "camera": measure_camera(result),
+            "people": [measure_person(p, result, keypoints.get(int(p.track_id))) for p in result.people],
+            "warnings": list(result.warnings)}
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The plausible ranges; the README's table of the real-footage checks mirrors these."""
+    height_m: tuple = (1.25, 1.9)           # adult to child-of-10 head-to-foot height
+    root_speed_p95_mps: float = 7.0         # faster than a sprinter's average
+    camera_speed_p95_mps: float = 4.0       # a handheld camera carried by someone running
+    fx_over_fy_tolerance: float = 0.02      # square pixels
+    hfov_deg: tuple = (35.0, 100.0)         # phone main lenses to action cameras; telephoto is said by the user
+    contact_within_10cm: float = 0.8        # share of planted-foot frames with the sole within 10 cm of the floor
+    contact_share: float = 0.2              # walking or standing people plant a foot this often
+    root_jump_pct_width: float = 20.0       # more between consecutive frames is a switch or a broken camera
+    reprojection_pct_box: float = 10.0      # the body drawn through the camera lands on the person
+    registered: float = 0.8                 # frames with a measured camera pose, moving cameras
+    scale_spread: float = 1.3               # the scale cues agree within 30%
+    camera_height_m: tuple = (0.2, 3.0)     # hand, chest or tripod height above the floor the people stand on
+
+
+LIMITS = Limits()
+
+# A failing check counts as warned when a result warning contains one of its phrases.
+CHECK_WARNINGS = {
+    "person_height": ("height prior", "an adult's height", "tall"),
+    "root_speed": ("faster than", "person runs at"),
+    "camera_speed": ("camera moves", "camera path jumps", "camera speed"),
+    "square_pixels": ("fx/fy", "square pixels"),
+    "field_of_view": ("field of view",),
+    "feet_on_floor": ("above the floor", "off the floor"),
+    "foot_contact": ("no foot contact", "feet never"),
+    "root_jump": ("jump", "identity switch"),
+    "reprojection": ("reprojection",),
+    "registered": ("registered", "interpolated"),
+    "scale_agreement": ("disagree",),
+    "camera_height": ("camera height", "camera is high"),
+}
+
+
+@dataclass
+class Finding:
+    check: str
+    subject: str          # "camera" or a person's name
+    value: float
+    bound: str
+    warned: bool
+
+
+@dataclass
+class Verdict:
+    findings: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.findings
+
+    @property
+    def silent(self) -> list:
+        return [f for f in self.findings if not f.warned]
+
+    def names(self) -> list:
+        return sorted({f.check for f in self.findings})
+
+    def summary(self) -> str:
+        if self.ok:
+            return "ok"
+        parts = []
+        for label, group in (("silent", self.silent), ("warned", [f for f in self.findings if f.warned])):
+            if group:
+                parts.append(f"{label}: " + ", ".join(sorted({f.check for f in group})))
+        return "FAIL (" + "; ".join(parts) + ")"
+
+    def to_dict(self) -> dict:
+        return {"ok": self.ok, "summary": self.summary(), "findings": [asdict(f) for f in self.findings]}
+
+
+def _warned(check: str, warnings: list) -> bool:
+    return any(phrase in text.lower() for text in warnings for phrase in CHECK_WARNINGS[check])
+
+
+def judge(numbers: dict, limits: Limits = LIMITS) -> Verdict:
+    """Checks every number of `measure` against `limits`."""
+    warnings = numbers.get("warnings", [])
+    verdict = Verdict()
+
+    def check(name, subject, value, good, bound):
+        if value is None or good:
+            return
+        verdict.findings.append(Finding(name, subject, float(value), bound, _warned(name, warnings)))
+
+    cam = numbers["camera"]
+    moving = cam["motion"] != "static"
+    if moving:
+        sp = cam.get("speed_p95_mps")
+        check("camera_speed", "camera", sp, sp is None or sp <= limits.camera_speed_p95_mps,
+              f"<= {limits.camera_speed_p95_mps} m/s")
+        check("registered", "camera", cam["registered"], cam["registered"] >= limits.registered,
+              f">= {limits.registered:.0%}")
+    ratio = cam["fx_over_fy"]
+    check("square_pixels", "camera", ratio, abs(ratio - 1) <= limits.fx_over_fy_tolerance,
+          f"within {limits.fx_over_fy_tolerance:.0%} of 1")
+    fov = cam.get("hfov_deg")
+    if cam.get("focal_source") != "user":     # a focal the user gave is theirs to know (telephoto)
+        lo, hi = limits.hfov_deg
+        check("field_of_view", "camera", fov, fov is None or lo <= fov <= hi, f"{lo:g}-{hi:g} deg")
+    spread = cam.get("scale_spread")
+    check("scale_agreement", "camera", spread, spread is None or spread <= limits.scale_spread,
+          f"<= {limits.scale_spread}x")
+    if numbers["people"]:
+        lo, hi = limits.camera_height_m
+        h = cam["height_m"]
+        check("camera_height", "camera", h, lo <= h <= hi, f"{lo:g}-{hi:g} m")
+    for p in numbers["people"]:
+        who = p["name"] or f"person {p['id']}"
+        lo, hi = limits.height_m
+        check("person_height", who, p["height_m"], lo <= p["height_m"] <= hi, f"{lo:g}-{hi:g} m")
+        v = p.get("root_speed_p95_mps")
+        check("root_speed", who, v, v is None or v <= limits.root_speed_p95_mps, f"<= {limits.root_speed_p95_mps} m/s")
+        share = p.get("contact_share")
+        check("foot_contact", who, share, share is None or share >= limits.contact_share,
+              f">= {limits.contact_share:.0%} of frames")
+        within = p.get("contact_within_10cm")
+        check("feet_on_floor", who, within, within is None or within >= limits.contact_within_10cm,
+              f">= {limits.contact_within_10cm:.0%} of planted frames within 10 cm")
+        jump = p.get("root_jump_pct_width")
+        check("root_jump", who, jump, jump is None or jump <= limits.root_jump_pct_width,
+              f"<= {limits.root_jump_pct_width:g}% of width")
+        rep = p.get("reprojection_pct_box")
+        check("reprojection", who, rep, rep is None or rep <= limits.reprojection_pct_box,
+              f"<= {limits.reprojection_pct_box:g}% of box height")
+    return verdict
+
+
+def evaluate(result, keypoints: dict | None = None, limits: Limits = LIMITS) -> tuple[dict, Verdict]:
+    numbers = measure(result, keypoints)
+    return numbers, judge(numbers, limits)
+
+
+def format_verdict(numbers: dict, verdict: Verdict) -> str:
+    """A few lines for a person: the verdict, then each failing check with its number and bound."""
+    lines = [f"checks    {verdict.summary()}"]
+    for f in verdict.findings:
+        lines.append(f"  {f.check:<16}{f.subject:<12}{f.value:.3g} (plausible: {f.bound})"
+                     + ("  [warned]" if f.warned else ""))
+    return "\n".join(lines)
