@@ -2,8 +2,8 @@
 
 Inside the installed extension, tram_engine is a sibling sub-package (bl_ext.<repo>.<id>.tram_engine);
 in a checkout, tests and `python -m tram_blender.batch`, it is the top-level tram_engine.
-Never imports torch: only contract, geometry, skeleton, conventions, world, the TRAM folder importer
-and the SMPL file reader.
+Never imports torch: only contract, geometry, skeleton, conventions, world, the TRAM folder importer,
+the SMPL file reader and the plausibility checks.
 """
 
 from __future__ import annotations
@@ -21,3 +21,4 @@ skeleton = importlib.import_module(f"{_base}.skeleton")
 conventions = importlib.import_module(f"{_base}.conventions")
 smpl_model = importlib.import_module(f"{_base}.body.smpl_model")
 progress = importlib.import_module(f"{_base}.progress")
+plausibility = importlib.import_module(f"{_base}.metrics.plausibility")

@@ -40,7 +40,7 @@ def people_keypoints(cache: Path) -> dict:
     from .body.lite import DIRECT
     from .people import base
 
-    files = sorted(cache.glob("people-*/people.npz"))
+    files = sorted(cache.glob("people-*/people.npz"), key=lambda f: f.stat().st_mtime)   # the latest run's
     if not files:
         return {}
     load_all = getattr(base, "load_people", None)
@@ -97,7 +97,9 @@ def run_clip(clip: Path, work: Path, end: int | None = None, options=None, pictu
     t0 = time.perf_counter()
     try:
         reconstruct(clip, out, options, reporter=clock)
-    except (NoPersonError, ValueError, RuntimeError, OSError) as exc:
+    except NoPersonError as exc:
+        run.error = f"no person: {exc}"
+    except Exception as exc:        # one clip's failure is a row of the table, not the end of the bench
         run.error = f"{type(exc).__name__}: {exc}"
     run.seconds = time.perf_counter() - t0
     run.stage_seconds = {k: b - a for k, (a, b) in clock.spans.items()}

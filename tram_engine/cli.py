@@ -136,15 +136,31 @@ def _reporter(args):
     return TqdmReporter() if mode == "bar" and sys.stderr.isatty() else NullReporter()
 
 
+DEMO_SCENE = {"preset": "walk-along", "frames": 240, "width": 640, "height": 360, "seed": 0}
+
+
+def _demo_video() -> str:
+    """The built-in demo: a rendered walk-along (the bench's default scene), cached after the first run."""
+    from .synth import SynthSettings, load_ground_truth, synthesize
+
+    print("tram reconstruct --demo: rendering the demo scene (once; cached after the first run)", file=sys.stderr)
+    scene = synthesize(SynthSettings(**DEMO_SCENE), log=lambda m: print(m, file=sys.stderr))
+    return str(load_ground_truth(scene).video)
+
+
 def _cmd_reconstruct(args) -> int:
     from pathlib import Path
 
     from .contract import format_summary, summarize
     from .pipeline import NoPersonError, ReconstructOptions, build_blend, reconstruct
 
+    if args.demo == bool(args.video):
+        raise ValueError("give a VIDEO or --demo (not both)")
     output = Path(args.output)
     if output.suffix not in (".npz", ".blend"):
         raise ValueError(f"{output}: the output must end in .npz (result file) or .blend (Blender scene)")
+    video = _demo_video() if args.demo else args.video
+    picture = args.picture or (str(output.with_suffix(".png")) if args.demo else None)
     reporter = _reporter(args)
     options = ReconstructOptions(backend=args.backend, start=args.start, end=args.end or None, focal=args.focal,
                                  height=args.height, device=args.device, precision=args.precision,
@@ -152,7 +168,7 @@ def _cmd_reconstruct(args) -> int:
                                  body_backend=args.body_backend, models=args.models,
                                  cache_dir=args.cache)
     try:
-        result = reconstruct(args.video, output, options, reporter=reporter)
+        result = reconstruct(video, output, options, reporter=reporter)
     except NoPersonError as exc:
         if args.progress == "json":
             reporter.error(str(exc))
@@ -165,14 +181,37 @@ def _cmd_reconstruct(args) -> int:
     result_path = output.with_suffix(".npz")
     if output.suffix == ".blend":
         build_blend(result_path, output)
+    numbers, verdict = _checks(result, result_path, options)
+    if picture:
+        from .pictures import contact_sheet
+
+        contact_sheet(result, picture)
     if args.progress == "json":
         for warning in result.warnings:
             reporter.warning(warning)
+        for finding in verdict.silent:
+            reporter.warning(f"implausible {finding.check} ({finding.subject}): {finding.value:.3g}, "
+                             f"plausible {finding.bound}")
         reporter.done(str(result_path))
     else:
+        from .metrics.plausibility import format_verdict
+
         print(format_summary(summarize(result)))
-        print(f"wrote {output}" + (f" and {result_path}" if output.suffix == ".blend" else ""))
+        print(format_verdict(numbers, verdict))
+        wrote = [str(output)] + ([str(result_path)] if output.suffix == ".blend" else []) + ([picture] if picture else [])
+        print("wrote " + " and ".join(wrote))
     return 0
+
+
+def _checks(result, result_path, options):
+    """The real-footage checks of a fresh result, with the people stage's keypoints for reprojection."""
+    from pathlib import Path
+
+    from .bench_real import people_keypoints
+    from .metrics.plausibility import evaluate
+
+    cache = Path(options.cache_dir) if options.cache_dir else result_path.parent / f"{result_path.stem}.tram-cache"
+    return evaluate(result, people_keypoints(cache))
 
 
 def _cmd_bench(args) -> int:
@@ -335,7 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_camera)
 
     p = sub.add_parser("reconstruct", help="video -> metric camera and body animation (.npz result or .blend)")
-    p.add_argument("video")
+    p.add_argument("video", nargs="?", help="video file or folder of frames")
+    p.add_argument("--demo", action="store_true",
+                   help="reconstruct the built-in demo scene (a rendered walk-along, cached after the first run) "
+                        "and write a picture next to the output")
+    p.add_argument("--picture", help="also write a picture: frames with the skeletons drawn, and a top view (PNG)")
     p.add_argument("-o", "--output", required=True, help="shot.npz (result file) or shot.blend (also writes shot.npz)")
     p.add_argument("--backend", default="lite", choices=("lite", "paper"),
                    help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's models: masked "

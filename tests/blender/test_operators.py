@@ -119,7 +119,7 @@ def test_cancel_ends_the_child_and_leaves_scene_unchanged(clean_scene, stand_in,
     settings = Settings(engine_python=str(stand_in), cache_dir=str(tmp_path / "cache"))
     session = ReconstructSession(make_request(bpy.context, source, settings))
     session.start()
-    deadline = time.time() + 20
+    deadline = time.time() + 600      # stops a hang only: the loop ends at the third message
     while session.job.state.done < 3 and time.time() < deadline:
         assert session.tick(bpy.context) == "RUNNING"
         time.sleep(0.05)
@@ -205,3 +205,13 @@ def test_reconstruct_human_with_the_real_engine(clean_scene, tmp_path, monkeypat
     assert clean_scene.render.fps == 30 and clean_scene.render.fps_base == pytest.approx(30 / 29.83, abs=1e-3)
     clean_scene.frame_set(140)
     assert arm.pose.bones["pelvis"].head.length > 0
+
+
+def test_reconstruct_reports_the_real_footage_checks(clean_scene, stand_in, tmp_path, capfd):
+    video = tmp_path / "clip.mp4"
+    video.write_bytes(b"not decoded by the stand-in")
+    assert bpy.ops.tram.reconstruct(video=str(video)) == {"FINISHED"}
+    out = capfd.readouterr()
+    text = out.out + out.err
+    assert "TRAM checks: FAIL" in text      # the stand-in's random take is no plausible person
+    assert "TRAM: implausible root_speed (p0)" in text

@@ -14,7 +14,7 @@ from pathlib import Path
 import bpy
 from bpy.props import FloatProperty, StringProperty
 
-from .._engine import contract
+from .._engine import contract, plausibility
 from ..jobs import EngineJob, engine_command
 from ..scene.build import BuildOptions, build_take
 from ..settings import cache_dir, get_settings
@@ -203,9 +203,19 @@ class TRAM_OT_reconstruct(bpy.types.Operator):
         if state == "FINISHED":
             self.report({"INFO"}, f"TRAM: built take '{session.built.take}' with {len(session.built.armatures)} "
                                   "people")
+            self._report_checks(session.result)
             return {"FINISHED"}
         self.report({"ERROR"}, f"TRAM: {session.error}")
         return {"CANCELLED"}
+
+
+    def _report_checks(self, result):
+        """The real-footage checks of the result: what an animator should look at before using it."""
+        _, verdict = plausibility.evaluate(result)
+        self.report({"INFO"} if verdict.ok else {"WARNING"}, f"TRAM checks: {verdict.summary()}")
+        for finding in verdict.silent:
+            self.report({"WARNING"}, f"TRAM: implausible {finding.check} ({finding.subject}): "
+                                     f"{finding.value:.3g}, plausible {finding.bound}")
 
 
 @bpy.app.handlers.persistent
