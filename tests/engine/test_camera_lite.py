@@ -291,6 +291,18 @@ def test_focal_search_reuses_its_map_of_every_keyframe(tiny_walk):
     est = lite.estimate(frames, masks)
     assert est.stats["maps"] == 0                      # no mapping after the search's own
     assert abs(est.intrinsics[0] / gt.K[0, 0] - 1) <= 0.05
+    again = lite.estimate(frames, masks)               # one COLMAP thread: the same camera, bit for bit
+    assert np.array_equal(again.intrinsics, est.intrinsics) and np.array_equal(again.R, est.R)
+    assert np.array_equal(again.t, est.t)
+
+
+def test_a_short_clip_gets_enough_keyframes_for_the_focal_search():
+    from tram_engine.camera import lite
+
+    assert lite.densify_keyframes([0, 12, 18, 22, 34, 46, 47], 16) == [
+        0, 3, 6, 9, 12, 15, 18, 22, 25, 28, 31, 34, 37, 40, 46, 47]
+    assert lite.densify_keyframes([0, 1, 2], 16) == [0, 1, 2]           # no frame in between to add
+    assert lite.densify_keyframes(list(range(0, 200, 10)), 16) == list(range(0, 200, 10))
 
 
 def test_a_runaway_final_focal_gives_way_to_the_searched_one(tiny_walk, monkeypatch):

@@ -51,7 +51,8 @@ class LiteOptions:
     search_all_starts: bool = False      # try every focal start even after a good one
     mapper: str = "global"               # "global": GLOMAP, then incremental if that map looks wrong;
                                          # "incremental": COLMAP's incremental mapper alone
-    threads: int = 2
+    threads: int = 1                     # COLMAP threads; more vary the result from run to run (image ids by
+                                         # extraction order, per-thread RANSAC, parallel bundle adjustment)
     seed: int = 0
 
 
@@ -90,6 +91,8 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             reporter.progress("camera", n, n, "static camera")
             return est
         kf = selection.keyframes
+        if search:
+            kf = densify_keyframes(kf, MIN_SEARCH_KEYFRAMES)
         reporter.progress("camera", 0, n, f"{len(kf)} keyframes")
         K_small = K0 * scale
         kmap = _KeyframeMap(pycolmap, work, images, small_masks, kf, K_small, options)
@@ -307,6 +310,24 @@ class _KeyframeMap:
         return max(recs.values(), key=lambda r: r.num_reg_images())
 
 
+# The focal search needs views: on a rendered 48-frame walk-along, 7 motion-selected keyframes
+# leave the focal loose (268 px for 288, 0.28 px error); 16 give 283.5 px, every 3rd frame 289.5 px.
+MIN_SEARCH_KEYFRAMES = 16
+
+
+def densify_keyframes(keyframes, minimum: int = MIN_SEARCH_KEYFRAMES) -> list:
+    """The keyframes with frames added in the middle of the longest gaps until there are `minimum`
+    (or every frame in between)."""
+    kf = sorted(keyframes)
+    while len(kf) < minimum:
+        gaps = np.diff(kf)
+        i = int(np.argmax(gaps))      # the first longest gap: the same keyframes every run
+        if gaps[i] < 2:
+            break
+        kf.insert(i + 1, kf[i] + int(gaps[i]) // 2)
+    return kf
+
+
 # Starting focal lengths for the search, as multiples of max(W, H) (horizontal fields of view
 # from about 35 to 85 degrees), the likeliest first: phone and action-camera video is near 1.1.
 FOCAL_STARTS = (1.1, 0.8, 1.5, 0.55)
@@ -399,8 +420,8 @@ def path_jump(rec) -> float:
     return worst
 
 
-# Mapping attempts at most: global, incremental, then each again from another seed. Both mappers
-# vary from run to run with more than one thread, so a second try of each often succeeds.
+# Mapping attempts at most: global, incremental, then each again from another seed. A map that
+# fails its checks from one seed may pass from another.
 MAP_ATTEMPTS = 4
 
 
