@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import time
 from pathlib import Path
 
 import cv2
@@ -255,9 +254,9 @@ def test_same_seed_is_byte_identical_other_seed_differs(tiny, tmp_path):
 
 
 def test_cache_is_reused_and_exported(tiny, tmp_path):
-    start = time.perf_counter()
+    # a renderer that cannot start: the scene can only come from the cache
     again = synthesize(SynthSettings(seed=0, **TINY), python="/nonexistent/python-that-would-fail")
-    assert again == tiny and time.perf_counter() - start < 2.0
+    assert again == tiny
     out = synthesize(SynthSettings(seed=0, **TINY), out_dir=tmp_path / "scene", python="/nonexistent/python")
     assert out == tmp_path / "scene"
     assert (out / "gt.npz").read_bytes() == (tiny / "gt.npz").read_bytes()
@@ -278,6 +277,31 @@ def test_failed_render_leaves_no_cache_folder(tmp_path):
     with pytest.raises(SynthError, match="could not start"):
         synthesize(SynthSettings(seed=9, **TINY), cache_dir=cache, python=str(tmp_path / "missing"))
     assert list(cache.iterdir()) == []
+
+
+def _fake_renderer(path: Path, body: str) -> str:
+    path.write_text("#!/bin/sh\n" + body)
+    path.chmod(0o755)
+    return str(path)
+
+
+def test_a_render_that_writes_nothing_is_stopped_as_hung(tmp_path):
+    _motion_path()
+    cache = tmp_path / "cache"
+    silent = _fake_renderer(tmp_path / "silent", "echo started; exec sleep 600\n")
+    with pytest.raises(SynthError, match=r"hung: no output for 1 s(.|\n)*started"):
+        synthesize(SynthSettings(seed=9, **TINY), cache_dir=cache, python=silent, stall_seconds=1.0)
+    assert list(cache.iterdir()) == []
+
+
+def test_a_slow_render_that_keeps_writing_is_not_stopped(tmp_path):
+    """Writes every 0.1 s for 3x the stall limit, then fails: the failure is its own, not a hang."""
+    _motion_path()
+    slow = _fake_renderer(tmp_path / "slow", 'for i in $(seq 60); do echo "frame $i"; sleep 0.1; done\n'
+                                             'echo "renderer gave up" >&2; exit 4\n')
+    with pytest.raises(SynthError, match="exit code 4") as info:
+        synthesize(SynthSettings(seed=9, **TINY), cache_dir=tmp_path / "cache", python=slow, stall_seconds=2.0)
+    assert "renderer gave up" in str(info.value) and "hung" not in str(info.value)
 
 
 def test_two_people_have_their_own_mask_index():
@@ -305,11 +329,9 @@ def test_two_people_have_their_own_mask_index():
 
 
 @pytest.mark.slow
-def test_full_size_walk_along_renders_in_time(tmp_path):
+def test_full_size_walk_along_renders(tmp_path):
     _require_renderer()
-    start = time.perf_counter()
     folder = synthesize(SynthSettings(seed=11), cache_dir=tmp_path)
-    assert time.perf_counter() - start < 300
     gt = load_ground_truth(folder)
     cap = cv2.VideoCapture(str(gt.video))
     assert cap.get(cv2.CAP_PROP_FRAME_COUNT) == 240

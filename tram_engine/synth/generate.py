@@ -39,7 +39,7 @@ STDERR_TAIL_LINES = 25
 
 
 class SynthError(RuntimeError):
-    """The render child failed, timed out or could not start; the message carries its output tail."""
+    """The render child failed, hung or could not start; the message carries its output tail."""
 
 
 def default_cache_dir() -> Path:
@@ -47,10 +47,43 @@ def default_cache_dir() -> Path:
     return Path(env) if env else repo_root() / ".cache" / "synth"
 
 
-def default_timeout(settings: SynthSettings) -> float:
-    """Generous: about 10x the measured Workbench cost on a 2-core CPU, plus start-up."""
-    megapixel_frames = settings.frames * settings.width * settings.height / 1e6
-    return 120.0 + 5.0 * megapixel_frames
+# The render has hung when its folder and log stay unchanged this long. A slow render (a loaded
+# machine) keeps writing frames, so no limit on the total time: that made renders fail under load.
+STALL_SECONDS = 900.0
+
+
+def _activity(folder: Path) -> frozenset:
+    """Every file under folder with its size and modification time: changes while the render works."""
+    seen = []
+    for root, _, files in os.walk(folder):
+        for name in files:
+            try:
+                st = os.stat(os.path.join(root, name))
+            except OSError:       # renamed or removed while we looked
+                continue
+            seen.append((os.path.join(root, name), st.st_size, st.st_mtime_ns))
+    return frozenset(seen)
+
+
+def _run_until_done_or_stalled(command: list[str], stdout, stderr, watched: Path, stall: float) -> int:
+    """Exit code of the child; raises SynthError when it writes nothing under `watched` for `stall` s."""
+    child = subprocess.Popen(command, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL)
+    try:
+        last, changed = _activity(watched), time.monotonic()
+        while True:
+            try:
+                return child.wait(timeout=min(1.0, stall / 4))
+            except subprocess.TimeoutExpired:
+                pass
+            now_seen = _activity(watched)
+            if now_seen != last:
+                last, changed = now_seen, time.monotonic()
+            elif time.monotonic() - changed > stall:
+                raise SynthError(f"synth render hung: no output for {stall:.0f} s (stopped it)")
+    finally:
+        if child.poll() is None:      # hung, or the caller was interrupted: leave no renderer behind
+            child.kill()
+            child.wait()
 
 
 def is_complete(folder: Path) -> bool:
@@ -93,9 +126,10 @@ def _export(scene: Path, out_dir: Path) -> Path:
 
 
 def synthesize(settings: SynthSettings, out_dir: str | Path | None = None, cache_dir: str | Path | None = None,
-               python: str | None = None, timeout: float | None = None, log=None) -> Path:
+               python: str | None = None, stall_seconds: float = STALL_SECONDS, log=None) -> Path:
     """Render the scene of `settings` (or reuse the cached one); returns the scene folder, or
-    out_dir when given (the scene is linked or copied there)."""
+    out_dir when given (the scene is linked or copied there). A render that writes nothing for
+    stall_seconds is stopped and reported as hung."""
     log = log or (lambda message: None)
     cache = Path(cache_dir) if cache_dir else default_cache_dir()
     key = settings_hash(settings)
@@ -108,7 +142,6 @@ def synthesize(settings: SynthSettings, out_dir: str | Path | None = None, cache
             shutil.rmtree(scene)
         cache.mkdir(parents=True, exist_ok=True)
         python = python or os.environ.get("TRAM_BLENDER_PYTHON") or sys.executable
-        timeout = timeout or default_timeout(settings)
         work = Path(tempfile.mkdtemp(prefix=f".tmp-{key[:12]}-", dir=cache))
         try:
             job = work / "job.json"
@@ -121,11 +154,10 @@ def synthesize(settings: SynthSettings, out_dir: str | Path | None = None, cache
                 f"({settings.preset}, seed {settings.seed}) ...")
             with open(log_path, "wb") as stdout, open(err_path, "wb") as stderr:
                 try:
-                    rc = subprocess.run(_render_command(python, job, out), stdout=stdout, stderr=stderr,
-                                        stdin=subprocess.DEVNULL, timeout=timeout, check=False).returncode
-                except subprocess.TimeoutExpired:
-                    raise SynthError(f"synth render timed out after {timeout:.0f} s; last output:\n"
-                                     + _tail(log_path, STDERR_TAIL_LINES)) from None
+                    rc = _run_until_done_or_stalled(_render_command(python, job, out), stdout, stderr, work,
+                                                    stall_seconds)
+                except SynthError as exc:
+                    raise SynthError(f"{exc}; last output:\n" + _tail(log_path, STDERR_TAIL_LINES)) from None
                 except OSError as exc:
                     raise SynthError(f"synth render could not start {python!r}: {exc}") from None
             if rc != 0 or not is_complete(out):
