@@ -1,0 +1,84 @@
+#!/usr/bin/env bash
+# The suite on a fresh clone, N times in a row, optionally with every core kept busy by another
+# process: a test that passes only on a quiet or a warm machine fails here.
+#
+#   bash scripts/stress_suite.sh [--runs N] [--load] [--fresh-each] [--keep]
+#
+# --runs N      run .ci/run N times (default 3); the first run on a clone also sets up its .venv
+#               and renders the test scenes, later runs reuse them
+# --load        one busy loop per core for the whole stress, started and stopped here
+# --fresh-each  a new clone for every run (each run then sets up and renders from nothing)
+# --keep        keep the temporary clone(s) and logs
+# The clone is of the committed HEAD (uncommitted edits are not tested). ../shared next to the
+# repository is linked next to the clone, so tests that need the shared data run there too.
+set -euo pipefail
+
+runs=3 load=0 fresh_each=0 keep=0
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --runs) runs="$2"; shift 2 ;;
+        --load) load=1; shift ;;
+        --fresh-each) fresh_each=1; shift ;;
+        --keep) keep=1; shift ;;
+        *) echo "stress_suite: unknown option $1" >&2; exit 2 ;;
+    esac
+done
+
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+work="$(mktemp -d "${TMPDIR:-/tmp}/tram-stress-XXXXXX")"
+busy_pids=()
+
+cleanup() {
+    for pid in "${busy_pids[@]}"; do
+        kill "$pid" 2>/dev/null || true
+    done
+    if [ "$keep" = 1 ]; then
+        echo "stress_suite: kept $work"
+    else
+        rm -rf "$work"
+    fi
+}
+trap cleanup EXIT INT TERM
+
+clone() {
+    local dest="$work/$1"
+    mkdir -p "$dest"
+    git clone --quiet "$repo" "$dest/repo"
+    if [ -d "$repo/../shared" ]; then
+        ln -s "$(cd "$repo/../shared" && pwd)" "$dest/shared"
+    fi
+    echo "$dest/repo"
+}
+
+if [ "$load" = 1 ]; then
+    for _ in $(seq "$(nproc)"); do
+        ( while :; do :; done ) &
+        busy_pids+=("$!")
+    done
+    echo "stress_suite: $(nproc) busy loops running (pids ${busy_pids[*]})"
+fi
+
+echo "stress_suite: $runs run(s) of .ci/run, commit $(git -C "$repo" rev-parse --short HEAD), load=$load"
+clone_dir="$(clone clone0)"
+results=()
+failed=0
+for i in $(seq "$runs"); do
+    if [ "$fresh_each" = 1 ] && [ "$i" -gt 1 ]; then
+        clone_dir="$(clone "clone$i")"
+    fi
+    log="$work/run$i.log"
+    start=$(date +%s)
+    if bash "$clone_dir/.ci/run" >"$log" 2>&1; then status=pass; else status=FAIL; failed=1; fi
+    seconds=$(( $(date +%s) - start ))
+    summary="$(grep -E '^(=+ )?[0-9]+ (passed|failed)|[0-9]+ (passed|failed|error)' "$log" | tail -1 || true)"
+    results+=("run $i: $status in ${seconds} s  ${summary}")
+    echo "${results[-1]}"
+    if [ "$status" = FAIL ]; then
+        grep -E '^(FAILED|ERROR) ' "$log" | head -20 || tail -20 "$log"
+        cp "$log" "${TMPDIR:-/tmp}/tram-stress-run$i.log"
+        echo "stress_suite: full log of run $i in ${TMPDIR:-/tmp}/tram-stress-run$i.log"
+    fi
+done
+echo "stress_suite: summary (load=$load)"
+printf '  %s\n' "${results[@]}"
+exit "$failed"
