@@ -23,19 +23,22 @@ DATA = ROOT.parent / "shared" / "data"
 
 def people_body(frames, static_image_mode: bool):
     from tram_engine.body.lite import fit_body
-    from tram_engine.people.lite import _pose_solution, detect_people
+    from tram_engine.people.bundle import import_mediapipe
+    from tram_engine.people.lite import detect_people
 
     H, W = frames[0].shape[:2]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         if static_image_mode:
-            pose = _pose_solution().Pose(static_image_mode=True, model_complexity=1, enable_segmentation=True)
+            pose = import_mediapipe().solutions.pose.Pose(static_image_mode=True, model_complexity=1,
+                                                          enable_segmentation=True)
             for img in frames:
                 pose.process(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
             pose.close()
             return time.perf_counter() - t0
-        track = detect_people(iter(frames), Path(tmp) / "masks", (W, H))
-        fit_body(track, (max(W, H), max(W, H), W / 2, H / 2))
+        people = detect_people(iter(frames), Path(tmp), (W, H))
+        for track in people.tracks:
+            fit_body(track, (max(W, H), max(W, H), W / 2, H / 2))
         return time.perf_counter() - t0
 
 

@@ -25,7 +25,8 @@ from .body.lite import BodyTrack, fit_body
 from .camera.base import CameraEstimate
 from .camera.gravity import rotation_between
 from .contract import CameraTrack, Result, Source, save_result
-from .people import PeopleTrack, detect_people
+from .people import detect_people, load_people, save_people, select_people
+from .people.lite import BACKEND as PEOPLE_BACKEND
 from .progress import NullReporter
 from .video import open_frames
 from .world import compose_person, floor_height_from_feet, shift_result_vertically
@@ -54,7 +55,9 @@ class ReconstructOptions:
     body_backend: str | None = None
     models: str | None = None
     cache_dir: str | None = None
-    min_detected_fraction: float = 0.2
+    min_detected_fraction: float = 0.2   # of the main person's frames
+    people: str = "all"              # all, main, or N: the N most prominent people
+    max_people: int = 8              # beyond it the most prominent, with a warning
 
     def stage_backend(self, stage: str) -> str:
         return {"camera": self.camera_backend, "body": self.body_backend}.get(stage) or self.backend
@@ -114,21 +117,25 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     W, H = source.width, source.height
     total = end - start
 
-    people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, "blazepose-full"))
+    # Every person is tracked and cached; which of them are reconstructed is chosen after.
+    people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, PEOPLE_BACKEND))
     if people_stage.done:
-        people = PeopleTrack.load(people_stage.dir / "people.npz")
+        people = load_people(people_stage.dir / "people.npz")
     else:
         folder = people_stage.begin()
-        people = detect_people((img for _, img in source.frames(start, end)), folder / "masks", (W, H),
-                               start=start, reporter=reporter, total=total)
-        people.save(folder / "people.npz")
+        people = detect_people((img for _, img in source.frames(start, end)), folder, (W, H), start=start,
+                               reporter=reporter, total=total, fps=source.fps or 30.0)
+        save_people(people, folder / "people.npz")
         people_stage.finish()
-    detected = float(people.detected.mean())
-    if not people.detected.any():
+    tracks, selection_warnings = select_people(people.tracks, options.people, options.max_people)
+    if not tracks:
         raise NoPersonError(f"{video}: no person found in frames {start}..{end - 1}")
+    detected = float(tracks[0].detected.mean())
     if detected < options.min_detected_fraction:
         raise NoPersonError(f"{video}: a person was found in only {100 * detected:.0f}% of the frames "
                             "(too small, hidden or out of view)")
+    for message in selection_warnings:
+        reporter.warning(message)
 
     depth_key = ("depth", options.depth_model, _file_fingerprint(paper_files["depth"]), options.precision) \
         if paper_files.get("depth") else ()
@@ -140,7 +147,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         from .camera import estimate_camera
 
         folder = camera_stage.begin()
-        masks = (people.mask(i) for i in range(start, end))
+        masks = (people.mask(i) for i in range(start, end))      # every person, not only the reconstructed
         device = None
         if camera_backend == "paper":
             from .body.paper import resolve_device
@@ -158,29 +165,46 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
 
     body_key = (options.height,) if body_backend == "lite" else (
         "vimo", _file_fingerprint(paper_files["vimo"]), str(paper_files.get("smpl")), options.precision)
-    body_stage = _Stage(cache, "body", _key(people_stage.dir.name, camera_stage.dir.name, *body_key))
+    track_ids = [t.track_id for t in tracks]
+    body_stage = _Stage(cache, "body", _key(people_stage.dir.name, camera_stage.dir.name, track_ids, *body_key))
     if body_stage.done:
-        body = _load_body(body_stage.dir / "body.npz")
+        bodies = [_load_body(body_stage.dir / f"body_{i}.npz") for i in track_ids]
     else:
         folder = body_stage.begin()
-        if body_backend == "lite":
-            reporter.progress("body", 0, 1, "fitting the skeleton")
-            body = fit_body(people, camera.intrinsics, height_m=options.height)
-        else:
-            body = _vimo_body(source, start, end, people, camera, paper_files, options, reporter)
-        _save_body(body, folder / "body.npz")
+        bodies = []
+        if body_backend == "paper":
+            from .body.paper import load_models, resolve_device
+
+            reporter.progress("body", 0, sum(int(t.detected.sum()) for t in tracks), "loading VIMO")
+            model, smpl = load_models(paper_files["vimo"], paper_files["smpl"], resolve_device(options.device))
+        for n, track in enumerate(tracks):
+            if body_backend == "lite":
+                reporter.progress("body", n, len(tracks), f"fitting the skeleton of person {track.track_id}")
+                # The given height is the main person's.
+                body = fit_body(track, camera.intrinsics, height_m=options.height if n == 0 else None)
+            else:
+                body = _vimo_body(source, start, end, track, camera, model, smpl, options, reporter)
+            _save_body(body, folder / f"body_{track.track_id}.npz")
+            bodies.append(body)
         body_stage.finish()
-        reporter.progress("body", 1, 1, "done")
+        reporter.progress("body", len(tracks), len(tracks), "done")
 
     reporter.progress("world", 0, 1, "composing")
-    result = compose_world(camera, body, source, video, (start, end), options)
+    result = compose_world(camera, bodies, source, video, (start, end), options)
+    result.warnings += selection_warnings
+    result.extra["people"] = {"tracked": len(people.tracks), "reconstructed": track_ids, **people.stats}
     save_result(result, result_path)
     reporter.progress("world", 1, 1, "done")
     return result
 
 
-def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, frame_range, options) -> Result:
+def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, source, video: Path, frame_range,
+                  options) -> Result:
+    """Every body in one world. bodies: most prominent first; the metric scale comes from the first
+    (the main person: most frames and largest, so the best-measured feet), the floor from all."""
     start, end = frame_range
+    bodies = [bodies] if isinstance(bodies, BodyTrack) else list(bodies)
+    body = bodies[0]
     rows = body.frames - start
     R, C = camera.R.copy(), camera.t.copy()
     warnings = list(camera.warnings)
@@ -202,25 +226,21 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
             if slide and floor and abs(np.log(slide / floor)) > np.log(1.3):
                 warnings.append(f"scale from the floor ({floor:.3g}) and from planted feet ({slide:.3g}) disagree "
                                 "by more than 30%")
-    body_model = "skeleton" if body.betas is None else "smpl"
-    warnings += list(body.warnings)
-    person = compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam, body.rest_joints,
-                            R[rows], C[rows], betas=body.betas, confidence=body.confidence, body_model=body_model,
-                            name="person_0")
+    for b in bodies:
+        warnings += [f"person_{b.track_id}: {w}" if len(bodies) > 1 else w for w in b.warnings]
+    people = [_person_in_world(b, R, C, start) for b in bodies]
     if camera.static or not camera.gravity_aligned:
-        # No floor from the scene: the floor is where the person's feet go.
-        plane = floor_from_feet(person.joints_world)
+        # No floor from the scene: the floor is where the people's feet go (all of them: more spread).
+        plane = floor_from_feet(np.concatenate([p.joints_world for p in people]))
         if plane is not None:
             tilt = rotation_between(plane[0], np.array([0.0, 0.0, 1.0]))
             R = np.einsum("ij,fjk->fik", tilt, R)
             C = C @ tilt.T
-            person = compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam,
-                                    body.rest_joints, R[rows], C[rows], betas=body.betas,
-                                    confidence=body.confidence, body_model=body_model, name="person_0")
+            people = [_person_in_world(b, R, C, start) for b in bodies]
             warnings = [w for w in warnings if "camera is assumed level" not in w]
-            warnings.append("gravity and floor taken from the person's feet (no floor in the scene)")
+            warnings.append("gravity and floor taken from the people's feet (no floor in the scene)")
         elif camera.static:
-            warnings.append("the person did not move enough to find the floor's tilt: the camera is assumed level")
+            warnings.append("the people did not move enough to find the floor's tilt: the camera is assumed level")
     fps = float(source.fps or 30.0)
     result = Result(
         source=Source(video=str(video.resolve()), fps=fps, width=source.width, height=source.height,
@@ -228,8 +248,8 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
         camera=CameraTrack(intrinsics=camera.intrinsics, R=R, t=C, valid=camera.valid, static=camera.static,
                            scale=float(scale_info.get("scale", 1.0)), scale_source=scale_info["source"],
                            focal_source=camera.focal_source),
-        people=[person], take=video.stem, engine_version=__version__,
-        backends={"video": "opencv", "people": "lite:blazepose-full",
+        people=people, take=video.stem, engine_version=__version__,
+        backends={"video": "opencv", "people": f"lite:{PEOPLE_BACKEND}",
                   "camera": camera.stats.get("backend", "lite:colmap"),
                   "scale": _scale_backend(scale_info["source"]), "body": body.backend, "world": "lite"},
         settings={k: v for k, v in asdict(options).items() if v is not None},
@@ -237,11 +257,19 @@ def compose_world(camera: CameraEstimate, body: BodyTrack, source, video: Path, 
         extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info)},
     )
     floor = floor_height_from_feet(result.people)
-    if floor is not None:  # the floor the person stands on is the one the animator sees
+    if floor is not None:  # the floor the people stand on (one floor for all) is the one the animator sees
         shift_result_vertically(result, -floor)
         result.extra["floor_shift_m"] = -floor
-    smooth_root_and_plant(result.people[0], fps)
+    for person in result.people:
+        smooth_root_and_plant(person, fps)
     return result
+
+
+def _person_in_world(body: BodyTrack, R: np.ndarray, C: np.ndarray, start: int):
+    rows = body.frames - start
+    return compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam, body.rest_joints,
+                          R[rows], C[rows], betas=body.betas, confidence=body.confidence,
+                          body_model="skeleton" if body.betas is None else "smpl", name=f"person_{body.track_id}")
 
 
 def _jsonable(value):
@@ -341,12 +369,12 @@ def _depth_scale(camera, source, start, end, people, options, reporter) -> None:
     reporter.progress("scale", 1, 1, f"scale {camera.scale:.3f}")
 
 
-def _vimo_body(source, start, end, people, camera, files, options, reporter):
-    from .body.paper import estimate_body, load_models, resolve_device
+def _vimo_body(source, start, end, track, camera, model, smpl, options, reporter):
+    """VIMO on one track's boxes; the video is read again per track (frames are never all held)."""
+    from .body.paper import estimate_body
 
-    reporter.progress("body", 0, int(people.detected.sum()), "loading VIMO")
-    model, smpl = load_models(files["vimo"], files["smpl"], resolve_device(options.device))
-    return estimate_body(source.frames(start, end), people, camera.intrinsics, model, smpl,
+    first = track.start + int(np.flatnonzero(track.detected)[0])
+    return estimate_body(source.frames(first, end), track, camera.intrinsics, model, smpl,
                          precision=options.precision, reporter=reporter)
 
 

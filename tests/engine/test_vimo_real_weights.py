@@ -27,8 +27,8 @@ def test_released_vimo_lands_on_the_person(tmp_path):
     if not checkpoint.is_file():
         pytest.skip(f"the released VIMO checkpoint is not installed ({checkpoint})")
     video = open_frames(shared_data("videos_people", "gvhmr_tennis.mp4"))
-    people = detect_people((img for _, img in video.frames(0, FRAMES)), tmp_path / "masks",
-                           (video.width, video.height), total=FRAMES)
+    people = detect_people((img for _, img in video.frames(0, FRAMES)), tmp_path,
+                           (video.width, video.height), total=FRAMES, fps=video.fps).tracks[0]
     W, H = video.width, video.height
     K = np.array([max(W, H), max(W, H), W / 2, H / 2], dtype=float)   # TRAM's default intrinsics
     model, smpl = load_models(checkpoint, default_models_dir() / "smpl" / "SMPL_NEUTRAL.pkl", resolve_device("auto"))

@@ -1,79 +1,121 @@
-"""Lite people backend: BlazePose GHUM "full" through mediapipe's bundled weights (offline).
+"""Lite people backend: every person, tracked by identity, with BlazePose GHUM "full" from the
+mediapipe wheel (offline; the Tasks API PoseLandmarker from a bundle built out of the wheel's tflites).
 
-mediapipe is installed without its dependencies (no opencv-contrib, no jax): pose needs only
-numpy, OpenCV, protobuf, absl, attrs, flatbuffers and matplotlib. Video mode tracks the one
-person from frame to frame; the segmentation output gives the person mask for the camera stage.
+Per frame: poses from tram_engine.people.detect (full frame, crops seeded by the tracker, periodic
+tiles), appearance from the torso's colours, identities from tram_engine.people.track. Masks stream
+to disk per frame: masks/<index>.png is every person's mask (union, dilated) for the camera stage,
+labels/<index>.png holds each pose's own mask as a label (a track knows its label per frame).
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ..progress import NullReporter
-from .base import PeopleTrack
+from .base import People, PeopleTrack
+from .detect import MASK_THRESHOLD, MultiPoseDetector
+from .track import Tracker, TrackerSettings
 
+BACKEND = "blazepose-full-multi-1"
 MASK_WIDTH = 640               # masks are written at most this wide
 MIN_PERSON_HEIGHT_FRACTION = 0.08
+CAMERA_MASK_DILATION = 0.01    # of the mask width: the union mask also hides a person's blurred edges
+TORSO = (11, 12, 24, 23)       # shoulders and hips, as a polygon
 
 
-def _pose_solution():
-    # Keep mediapipe from importing optional heavy packages it does not need for pose.
-    for optional in ("jax", "sounddevice", "sentencepiece"):
-        sys.modules.setdefault(optional, None)
-    try:
-        import mediapipe as mp
-    except ImportError as exc:
-        raise RuntimeError("the lite people backend needs mediapipe 0.10.21 (scripts/setup.sh installs it): "
-                           f"{exc}") from exc
-    return mp.solutions.pose
+def torso_histogram(rgb: np.ndarray, landmarks: np.ndarray, box: np.ndarray) -> np.ndarray | None:
+    """Hue-saturation histogram (12x4) of the torso: a colour cue that survives pose changes."""
+    H, W = rgb.shape[:2]
+    pts = landmarks[list(TORSO), :2]
+    mask = np.zeros((H, W), np.uint8)
+    if (landmarks[list(TORSO), 2] > 0.5).all():
+        cv2.fillConvexPoly(mask, np.round(pts).astype(np.int32), 255)
+    else:
+        x1, y1, x2, y2 = box
+        w, h = x2 - x1, y2 - y1
+        cv2.rectangle(mask, (int(x1 + 0.3 * w), int(y1 + 0.25 * h)), (int(x2 - 0.3 * w), int(y1 + 0.55 * h)), 255, -1)
+    if np.count_nonzero(mask) < 20:
+        return None
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    hist = cv2.calcHist([hsv], [0, 1], mask, [12, 4], [0, 180, 0, 256]).ravel()
+    return hist / max(hist.sum(), 1.0)
 
 
-def detect_people(frames, mask_dir: str | Path, image_size: tuple, start: int = 0, reporter=None,
-                  total: int = 0) -> PeopleTrack:
-    """frames: iterable of BGR images (source resolution); writes masks to mask_dir/<index>.png."""
+def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0, reporter=None, total: int = 0,
+                  fps: float = 30.0, max_poses: int = 6, tracker: TrackerSettings | None = None,
+                  scan_every: int = 10) -> People:
+    """frames: iterable of BGR images (source resolution). Writes out_dir/masks and out_dir/labels."""
     reporter = reporter or NullReporter()
-    pose_module = _pose_solution()
     W, H = image_size
-    mask_dir = Path(mask_dir)
-    mask_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = Path(out_dir)
+    union_dir, label_dir = out_dir / "masks", out_dir / "labels"
+    union_dir.mkdir(parents=True, exist_ok=True)
+    label_dir.mkdir(parents=True, exist_ok=True)
     mask_scale = min(1.0, MASK_WIDTH / W)
     mask_size = (max(1, int(round(W * mask_scale))), max(1, int(round(H * mask_scale))))
-    detected, landmarks, world, boxes = [], [], [], []
-    with pose_module.Pose(static_image_mode=False, model_complexity=1, enable_segmentation=True,
-                          smooth_landmarks=True, smooth_segmentation=True, min_detection_confidence=0.5,
-                          min_tracking_confidence=0.5) as pose:
+    dilate = max(1, int(round(CAMERA_MASK_DILATION * mask_size[0])))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate + 1, 2 * dilate + 1))
+    detector = MultiPoseDetector((W, H), fps, max_poses=max_poses, scan_every=scan_every)
+    to_source = 1.0 / detector.scale
+    track = Tracker(tracker or TrackerSettings(max_lost_frames=int(round(10 * (fps or 30.0)))))
+    poses: dict[tuple, tuple] = {}
+    count = 0
+    try:
         for k, img in enumerate(frames):
             index = start + k
-            out = pose.process(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
-            lm = np.zeros((33, 3))
-            wl = np.zeros((33, 3))
-            box = np.zeros(4)
-            found = out.pose_landmarks is not None and out.pose_world_landmarks is not None
-            mask = np.zeros((mask_size[1], mask_size[0]), np.uint8)
-            if found:
-                lm = np.array([(p.x * W, p.y * H, p.visibility) for p in out.pose_landmarks.landmark])
-                wl = np.array([(p.x, p.y, p.z) for p in out.pose_world_landmarks.landmark])
-                seen = lm[:, 2] > 0.3
-                pts = lm[seen, :2] if seen.sum() >= 4 else lm[:, :2]
-                box = np.array([pts[:, 0].min(), pts[:, 1].min(), pts[:, 0].max(), pts[:, 1].max()])
-                if out.segmentation_mask is not None:
-                    seg = cv2.resize(out.segmentation_mask, mask_size, interpolation=cv2.INTER_LINEAR)
-                    mask = (seg > 0.5).astype(np.uint8) * 255
-                if (box[3] - box[1]) < MIN_PERSON_HEIGHT_FRACTION * H:
-                    found = False  # too small to fit a body to; the mask still hides it from the camera
-            cv2.imwrite(str(mask_dir / f"{index:06d}.png"), mask)
-            detected.append(found)
-            landmarks.append(lm if found else np.zeros((33, 3)))
-            world.append(wl if found else np.zeros((33, 3)))
-            boxes.append(box if found else np.zeros(4))
+            rgb = detector.work_image(img)
+            predicted = [b / to_source for b in track.predicted_boxes(index)]
+            dets = detector.detect(rgb, predicted)
+            labels = np.zeros((mask_size[1], mask_size[0]), np.uint8)
+            best = np.full(labels.shape, MASK_THRESHOLD, np.float32)
+            for n, d in enumerate(dets):
+                if d.mask is not None:
+                    prob = cv2.resize(d.mask, mask_size, interpolation=cv2.INTER_LINEAR)
+                    win = prob > best
+                    labels[win] = n + 1
+                    best[win] = prob[win]
+            cv2.imwrite(str(label_dir / f"{index:06d}.png"), labels)
+            cv2.imwrite(str(union_dir / f"{index:06d}.png"), cv2.dilate((labels > 0).astype(np.uint8) * 255, kernel))
+            boxes = np.array([d.box * to_source for d in dets]).reshape(-1, 4)
+            keypoints = np.array([np.column_stack([d.landmarks[:, :2] * to_source, d.landmarks[:, 2]]) for d in dets])
+            appearance = [torso_histogram(rgb, d.landmarks, d.box) for d in dets]
+            for n, d in enumerate(dets):
+                poses[(index, n)] = (keypoints[n], d.world, boxes[n], n + 1)
+            track.update(index, boxes, keypoints.reshape(-1, 33, 3), appearance, [(index, n) for n in range(len(dets))])
+            count = k + 1
             if k % 10 == 0:
-                reporter.progress("people", k + 1, total or k + 1, "BlazePose")
-    if not detected:
+                live = sum(1 for t in track.tracks if t.confirmed and t.last_frame == index)
+                reporter.progress("people", count, total or count, f"BlazePose: {live} people")
+    finally:
+        detector.close()
+    if count == 0:
         raise ValueError("no frames to look for people in")
-    reporter.progress("people", len(detected), total or len(detected), "BlazePose")
-    return PeopleTrack(0, start, np.array(detected), np.array(landmarks), np.array(world), np.array(boxes),
-                       (int(W), int(H)), str(mask_dir))
+    reporter.progress("people", count, total or count, "BlazePose")
+    tracks = []
+    for person in track.finish():
+        t = _people_track(person, poses, start, count, (int(W), int(H)), str(label_dir))
+        if t.detected.sum() >= track.settings.min_track_frames:
+            tracks.append(t)
+    tracks.sort(key=lambda t: -t.prominence)
+    stats = {"backend": BACKEND, "passes": dict(detector.passes), "work_size": list(detector.work_size)}
+    return People(tracks, start, count, (int(W), int(H)), str(union_dir), stats=stats)
+
+
+def _people_track(person, poses, start: int, count: int, image_size, label_dir: str) -> PeopleTrack:
+    W, H = image_size
+    detected = np.zeros(count, bool)
+    landmarks = np.zeros((count, 33, 3))
+    world = np.zeros((count, 33, 3))
+    boxes = np.zeros((count, 4))
+    label = np.zeros(count, np.uint8)
+    for frame, key in zip(person.frames, person.items):
+        kp, wl, box, lab = poses[key]
+        if box[3] - box[1] < MIN_PERSON_HEIGHT_FRACTION * H:
+            continue   # too small to fit a body to; the union mask still hides it from the camera
+        i = frame - start
+        detected[i], landmarks[i], world[i], boxes[i], label[i] = True, kp, wl, box, lab
+    return PeopleTrack(person.track_id, start, detected, landmarks, world, boxes, image_size, label_dir,
+                       mask_label=label)

@@ -1,0 +1,179 @@
+"""Several people per frame with BlazePose (mediapipe Tasks API PoseLandmarker, offline bundle).
+
+Three passes, because the detector squeezes the whole frame into 224x224 and misses small people:
+  full   VIDEO mode on the whole frame (its landmark model follows a pose between frames);
+  seeded IMAGE mode on a square crop around where a tracked person is predicted to be, for each
+         track the full pass did not find this frame (keeps small or turning people);
+  scan   IMAGE mode on overlapping square tiles every `scan_every` frames (finds small newcomers).
+Poses that describe the same body (duplicates from overlapping passes) are merged, best first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .bundle import import_mediapipe, pose_bundle
+
+WORK_LONG_SIDE = 1280        # frames are handed to mediapipe at most this large
+VISIBLE = 0.3                # landmark visibility that counts as seen
+SEED_CROP_FACTOR = 1.8       # seeded crop side, in predicted box heights
+MIN_CROP_PX = 160
+TILE_OVERLAP = 0.4
+MASK_THRESHOLD = 0.5
+
+
+@dataclass
+class Detection:
+    landmarks: np.ndarray    # (33,3) u, v (work pixels), visibility
+    world: np.ndarray        # (33,3) metres, hip-centred
+    mask: np.ndarray | None  # (h,w) float 0..1 at work size, or None
+    source: str              # "full", "seeded" or "scan"
+    box: np.ndarray = None   # (4,) from the seen landmarks
+    score: float = 0.0       # mean landmark visibility
+
+    def __post_init__(self):
+        self.box = landmark_box(self.landmarks)
+        self.score = float(self.landmarks[:, 2].mean())
+
+
+def landmark_box(lm: np.ndarray) -> np.ndarray:
+    """Box of all 33 landmarks: the model places hidden ones too, so the box keeps the whole body's
+    extent when legs are occluded (a box of the seen ones halves and doubles from frame to frame)."""
+    return np.array([lm[:, 0].min(), lm[:, 1].min(), lm[:, 0].max(), lm[:, 1].max()])
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of every box in a (N,4) with every box in b (M,4)."""
+    a, b = np.atleast_2d(a), np.atleast_2d(b)
+    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
+    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
+    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
+    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    area = lambda c: np.clip(c[:, 2] - c[:, 0], 0, None) * np.clip(c[:, 3] - c[:, 1], 0, None)
+    union = area(a)[:, None] + area(b)[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-9), 0.0)
+
+
+def same_body(a: Detection, b: Detection) -> bool:
+    """Two poses of one body: their commonly seen landmarks lie within 15% of the body's height."""
+    both = (a.landmarks[:, 2] > VISIBLE) & (b.landmarks[:, 2] > VISIBLE)
+    height = max(a.box[3] - a.box[1], b.box[3] - b.box[1], 1.0)
+    if both.sum() >= 4:
+        d = np.linalg.norm(a.landmarks[both, :2] - b.landmarks[both, :2], axis=1)
+        return float(np.median(d)) < 0.15 * height
+    return float(box_iou(a.box, b.box)[0, 0]) > 0.7
+
+
+def merge_duplicates(dets: list[Detection]) -> list[Detection]:
+    """Best-scoring first; a pose of a body already kept is dropped."""
+    kept: list[Detection] = []
+    for d in sorted(dets, key=lambda d: -d.score):
+        if not any(same_body(d, k) for k in kept):
+            kept.append(d)
+    return kept
+
+
+def square_tiles(W: int, H: int, overlap: float = TILE_OVERLAP) -> list[tuple[int, int, int]]:
+    """(x, y, side) squares of the short side, overlapping, covering the frame."""
+    side = min(W, H)
+    long = max(W, H)
+    if long <= side * 1.2:
+        return []
+    n = int(np.ceil((long - side) / (side * (1 - overlap)))) + 1
+    offsets = np.linspace(0, long - side, n).round().astype(int)
+    return [(int(o), 0, side) if W >= H else (0, int(o), side) for o in offsets]
+
+
+class MultiPoseDetector:
+    """Poses of every person in each frame, in work pixels. Call `detect` once per frame, in order."""
+
+    def __init__(self, image_size: tuple, fps: float, max_poses: int = 6, scan_every: int = 10,
+                 max_seeded: int = 4, cache_dir=None):
+        mp = import_mediapipe()
+        from mediapipe.tasks.python import BaseOptions, vision
+
+        self._mp = mp
+        W, H = image_size
+        self.scale = min(1.0, WORK_LONG_SIDE / max(W, H))
+        self.work_size = (max(1, int(round(W * self.scale))), max(1, int(round(H * self.scale))))
+        self.fps = float(fps or 30.0)
+        self.scan_every = scan_every
+        self.max_seeded = max_seeded
+        bundle = str(pose_bundle(cache_dir))
+
+        def make(mode, poses):
+            options = vision.PoseLandmarkerOptions(base_options=BaseOptions(model_asset_path=bundle),
+                                                   running_mode=mode, num_poses=poses,
+                                                   output_segmentation_masks=True)
+            return vision.PoseLandmarker.create_from_options(options)
+
+        self._full = make(vision.RunningMode.VIDEO, max_poses)
+        self._crop_single = make(vision.RunningMode.IMAGE, 1)
+        self._crop_multi = make(vision.RunningMode.IMAGE, 4)
+        self._tiles = square_tiles(*self.work_size)
+        self._count = 0
+        self.passes = {"full": 0, "seeded": 0, "scan": 0}
+
+    def close(self):
+        for landmarker in (self._full, self._crop_single, self._crop_multi):
+            landmarker.close()
+
+    def work_image(self, bgr: np.ndarray) -> np.ndarray:
+        if self.scale < 1.0:
+            bgr = cv2.resize(bgr, self.work_size, interpolation=cv2.INTER_AREA)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def _image(self, rgb):
+        return self._mp.Image(image_format=self._mp.ImageFormat.SRGB, data=np.ascontiguousarray(rgb))
+
+    def _poses(self, result, x0: int, y0: int, w: int, h: int, source: str) -> list[Detection]:
+        out = []
+        masks = result.segmentation_masks or []
+        W, H = self.work_size
+        for k, (lms, wls) in enumerate(zip(result.pose_landmarks, result.pose_world_landmarks)):
+            lm = np.array([(x0 + p.x * w, y0 + p.y * h, p.visibility if p.visibility is not None else 0.0)
+                           for p in lms])
+            wl = np.array([(p.x, p.y, p.z) for p in wls])
+            mask = None
+            if k < len(masks):
+                local = masks[k].numpy_view()
+                if (w, h) == (W, H):
+                    mask = np.array(local, dtype=np.float32)
+                else:
+                    mask = np.zeros((H, W), np.float32)
+                    mask[y0:y0 + h, x0:x0 + w] = local[:h, :w]
+            out.append(Detection(lm, wl, mask, source))
+        return out
+
+    def _crop(self, rgb, x: int, y: int, side: int, landmarker, source: str) -> list[Detection]:
+        W, H = self.work_size
+        x, y = int(np.clip(x, 0, max(0, W - side))), int(np.clip(y, 0, max(0, H - side)))
+        w, h = min(side, W - x), min(side, H - y)
+        self.passes[source] += 1
+        return self._poses(landmarker.detect(self._image(rgb[y:y + h, x:x + w])), x, y, w, h, source)
+
+    def detect(self, rgb: np.ndarray, predicted: list[np.ndarray] = ()) -> list[Detection]:
+        """rgb: the work image. predicted: boxes (work pixels) where tracked people should be."""
+        W, H = self.work_size
+        timestamp = int(round(self._count * 1000.0 / self.fps))
+        self._count += 1
+        self.passes["full"] += 1
+        dets = self._poses(self._full.detect_for_video(self._image(rgb), timestamp), 0, 0, W, H, "full")
+        seeded = 0
+        for box in predicted:
+            if seeded >= self.max_seeded:
+                break
+            if dets and box_iou(box, np.array([d.box for d in dets])).max() > 0.3:
+                continue
+            cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
+            side = int(min(max(SEED_CROP_FACTOR * max(box[3] - box[1], box[2] - box[0]), MIN_CROP_PX), W, H))
+            dets += self._crop(rgb, int(cx - side / 2), int(cy - side / 2), side, self._crop_single, "seeded")
+            seeded += 1
+        if self.scan_every and (self._count - 1) % self.scan_every == 0:
+            for x, y, side in self._tiles:
+                dets += self._crop(rgb, x, y, side, self._crop_multi, "scan")
+        return merge_duplicates(dets)

@@ -1,0 +1,180 @@
+"""Identities across frames: each track is one person for the whole take (numpy + scipy only).
+
+Per frame, detections (boxes, keypoints, an appearance vector) are matched to tracks in two
+rounds with the Hungarian method: first the tracks seen in the last few frames (box overlap with
+the predicted box, keypoint distance, appearance), then the lost tracks (predicted position and
+size, with a gate that widens with the time lost, and appearance: re-identification after an
+occlusion or after leaving the frame). A detection nobody claims starts a tentative track that
+needs `min_hits` detections in a row to be confirmed. At the end, short or ghost tracks are
+dropped, and tracks are numbered by first appearance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .detect import VISIBLE, box_iou
+
+INFEASIBLE = 1e6
+
+
+@dataclass
+class TrackerSettings:
+    min_hits: int = 3              # detections in a row before a new track counts
+    recent_frames: int = 3         # a track missed for fewer frames is matched in the first round
+    max_lost_frames: int = 300     # how long a lost track can still be re-identified
+    min_track_frames: int = 15     # shorter tracks are dropped as ghosts
+    max_appearance_distance: float = 0.45   # Bhattacharyya distance for re-identification
+    velocity_frames: int = 10      # at most this many frames of velocity are extrapolated
+
+
+@dataclass
+class _Track:
+    key: int
+    frames: list = field(default_factory=list)
+    items: list = field(default_factory=list)     # the caller's detection handles, one per frame
+    boxes: list = field(default_factory=list)
+    keypoints: list = field(default_factory=list)
+    appearance: np.ndarray | None = None
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))   # box centre, pixels per frame
+    hits_in_row: int = 0
+    confirmed: bool = False
+
+    @property
+    def last_frame(self) -> int:
+        return self.frames[-1]
+
+    def predict(self, frame: int, settings: TrackerSettings) -> np.ndarray:
+        gap = min(frame - self.last_frame, settings.velocity_frames)
+        cx, cy, w, h = _cxcywh(self.boxes[-1])
+        cx, cy = np.array([cx, cy]) + gap * self.velocity
+        w, h = max(w, 1.0), max(h, 1.0)
+        return np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
+
+
+@dataclass
+class TrackedPerson:
+    track_id: int
+    frames: np.ndarray       # (n,) frame indices with a detection
+    items: list              # the caller's detection handle per frame
+
+
+def _cxcywh(box: np.ndarray) -> np.ndarray:
+    return np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2, box[2] - box[0], box[3] - box[1]])
+
+
+def bhattacharyya(a: np.ndarray | None, b: np.ndarray | None) -> float:
+    """0 = same colour distribution, 1 = disjoint; 0.5 when either is unknown."""
+    if a is None or b is None or a.sum() <= 0 or b.sum() <= 0:
+        return 0.5
+    bc = np.sum(np.sqrt(a / a.sum() * b / b.sum()))
+    return float(np.sqrt(max(0.0, 1.0 - bc)))
+
+
+def keypoint_distance(a: np.ndarray, b: np.ndarray, height: float) -> float:
+    """Median distance of the keypoints seen in both, in body heights (1 where too few are shared)."""
+    both = (a[:, 2] > VISIBLE) & (b[:, 2] > VISIBLE)
+    if both.sum() < 4:
+        return 1.0
+    return float(np.median(np.linalg.norm(a[both, :2] - b[both, :2], axis=1)) / max(height, 1.0))
+
+
+class Tracker:
+    def __init__(self, settings: TrackerSettings | None = None):
+        self.settings = settings or TrackerSettings()
+        self.tracks: list[_Track] = []
+        self._next_key = 0
+
+    def predicted_boxes(self, frame: int, max_missed: int = 15) -> list[np.ndarray]:
+        """Where confirmed tracks seen in the last `max_missed` frames should be now."""
+        return [t.predict(frame, self.settings) for t in self.tracks
+                if t.confirmed and 0 < frame - t.last_frame <= max_missed]
+
+    def update(self, frame: int, boxes: np.ndarray, keypoints: np.ndarray, appearance: list, items: list) -> None:
+        """One frame's detections: boxes (N,4), keypoints (N,K,3), appearance vectors (or None), handles."""
+        s = self.settings
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        n = len(boxes)
+        alive = [t for t in self.tracks if (t.confirmed and frame - t.last_frame <= s.max_lost_frames)
+                 or (not t.confirmed and frame - t.last_frame == 1)]
+        recent = [t for t in alive if frame - t.last_frame <= s.recent_frames]
+        lost = [t for t in alive if frame - t.last_frame > s.recent_frames]
+        free = list(range(n))
+        for group, cost_fn in ((recent, self._recent_cost), (lost, self._lost_cost)):
+            if not group or not free:
+                continue
+            cost = np.array([[cost_fn(t, frame, boxes[d], keypoints[d], appearance[d]) for d in free]
+                             for t in group])
+            rows, cols = linear_sum_assignment(cost)
+            taken = set()
+            for r, c in zip(rows, cols):
+                if cost[r, c] < INFEASIBLE:
+                    d = free[c]
+                    self._add(group[r], frame, boxes[d], keypoints[d], appearance[d], items[d])
+                    taken.add(d)
+            free = [d for d in free if d not in taken]
+        for d in free:
+            track = _Track(self._next_key)
+            self._next_key += 1
+            self._add(track, frame, boxes[d], keypoints[d], appearance[d], items[d])
+            self.tracks.append(track)
+        # A tentative track missing a frame is gone (a ghost): it never reaches the output.
+        self.tracks = [t for t in self.tracks if t.confirmed or t.last_frame == frame]
+
+    def _recent_cost(self, t: _Track, frame, box, kp, app) -> float:
+        pred = t.predict(frame, self.settings)
+        h = pred[3] - pred[1]
+        iou = float(box_iou(pred, box)[0, 0])
+        centre = np.linalg.norm(_cxcywh(pred)[:2] - _cxcywh(box)[:2]) / max(h, 1.0)
+        size = abs(np.log(max(box[3] - box[1], 1.0) / max(h, 1.0)))
+        if (iou < 0.1 and centre > 0.6) or size > np.log(2.5):
+            return INFEASIBLE
+        shift = _cxcywh(pred)[:2] - _cxcywh(t.boxes[-1])[:2]
+        moved = t.keypoints[-1].copy()
+        moved[:, :2] += shift
+        kp_d = keypoint_distance(moved, kp, h)
+        return (1 - iou) + min(kp_d, 1.0) + 0.5 * bhattacharyya(t.appearance, app)
+
+    def _lost_cost(self, t: _Track, frame, box, kp, app) -> float:
+        s = self.settings
+        gap = frame - t.last_frame
+        pred = t.predict(frame, s)
+        h = pred[3] - pred[1]
+        centre = np.linalg.norm(_cxcywh(pred)[:2] - _cxcywh(box)[:2]) / max(h, 1.0)
+        size = abs(np.log(max(box[3] - box[1], 1.0) / max(h, 1.0)))
+        app_d = bhattacharyya(t.appearance, app)
+        # The further a lost person could have gone, the more the match rests on appearance.
+        reach = 0.6 + 0.08 * gap
+        if centre > reach or size > np.log(1.6 + 0.01 * gap) or app_d > s.max_appearance_distance:
+            return INFEASIBLE
+        return 1.0 + centre / reach + 2.0 * app_d
+
+    def _add(self, t: _Track, frame, box, kp, app, item) -> None:
+        if t.frames:
+            gap = frame - t.last_frame
+            step = (_cxcywh(box)[:2] - _cxcywh(t.boxes[-1])[:2]) / gap
+            t.velocity = step if len(t.frames) == 1 else 0.5 * t.velocity + 0.5 * step
+            if gap > 1:
+                t.velocity = np.zeros(2) if gap > self.settings.velocity_frames else t.velocity
+            t.hits_in_row = t.hits_in_row + 1 if gap == 1 else 1
+        else:
+            t.hits_in_row = 1
+        t.frames.append(frame)
+        t.boxes.append(np.asarray(box, dtype=np.float64))
+        t.keypoints.append(np.asarray(kp, dtype=np.float64))
+        t.items.append(item)
+        if app is not None:
+            app = np.asarray(app, dtype=np.float64)
+            t.appearance = app if t.appearance is None else 0.9 * t.appearance + 0.1 * app
+        if t.hits_in_row >= self.settings.min_hits:
+            t.confirmed = True
+
+    def finish(self) -> list[TrackedPerson]:
+        """Confirmed tracks with enough detections, numbered 0.. by first frame."""
+        s = self.settings
+        kept = [t for t in self.tracks if t.confirmed and len(t.frames) >= s.min_track_frames]
+        kept.sort(key=lambda t: (t.frames[0], t.key))
+        return [TrackedPerson(k, np.array(t.frames), list(t.items)) for k, t in enumerate(kept)]
