@@ -1,0 +1,71 @@
+"""The PoseLandmarker bundle made from the mediapipe wheel, and the multi-person detector's parts."""
+
+import zipfile
+
+import numpy as np
+import pytest
+
+from conftest import shared_data
+from tram_engine.people.detect import Detection, merge_duplicates, square_tiles
+
+LAYOUT = np.random.default_rng(3).uniform(0, 1, (33, 2))
+
+
+def _pose(x, y, h, vis=0.9):
+    lm = np.column_stack([x + 0.4 * h * LAYOUT[:, 0], y + h * LAYOUT[:, 1], np.full(33, vis)])
+    return Detection(lm, np.zeros((33, 3)), None, "full")
+
+
+def test_bundle_is_built_from_the_wheel_and_loads(tmp_path):
+    pytest.importorskip("mediapipe")
+    from mediapipe.tasks.python import BaseOptions, vision
+
+    from tram_engine.people.bundle import pose_bundle
+
+    bundle = pose_bundle(tmp_path)
+    assert bundle.parent == tmp_path and bundle.suffix == ".task"
+    with zipfile.ZipFile(bundle) as z:
+        assert sorted(z.namelist()) == ["pose_detector.tflite", "pose_landmarks_detector.tflite"]
+    stamp = bundle.stat().st_mtime_ns
+    assert pose_bundle(tmp_path) == bundle and bundle.stat().st_mtime_ns == stamp   # built once
+    options = vision.PoseLandmarkerOptions(base_options=BaseOptions(model_asset_path=str(bundle)),
+                                           running_mode=vision.RunningMode.IMAGE, num_poses=2)
+    with vision.PoseLandmarker.create_from_options(options):
+        pass
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_detector_finds_the_tennis_player(tmp_path, monkeypatch):
+    pytest.importorskip("mediapipe")
+    from tram_engine.people.detect import MultiPoseDetector
+    from tram_engine.video import open_frames
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    video = open_frames(shared_data("videos_people", "gvhmr_tennis.mp4"))
+    detector = MultiPoseDetector((video.width, video.height), video.fps, max_poses=4)
+    try:
+        for _, image in video.frames(0, 3):
+            dets = detector.detect(detector.work_image(image))
+    finally:
+        detector.close()
+    assert len(dets) == 1
+    box = dets[0].box
+    assert 350 < box[3] - box[1] < 600 and dets[0].mask.shape == (720, 812)
+    assert dets[0].mask[int(box[1]):int(box[3]), int(box[0]):int(box[2])].mean() > 0.2
+    assert (tmp_path / "tram").is_dir()          # the bundle went to the cache folder
+
+
+def test_duplicate_poses_of_one_body_are_merged_best_first():
+    a = _pose(100, 100, 200, vis=0.9)
+    a_again = Detection(a.landmarks + [3.0, -2.0, -0.2], a.world, None, "seeded")   # same body, a few px off
+    b = _pose(160, 100, 200, vis=0.8)       # next to it, overlapping boxes: another person
+    kept = merge_duplicates([a_again, b, a])
+    assert kept == [a, b]
+
+
+def test_tiles_cover_a_wide_frame_with_overlap():
+    tiles = square_tiles(640, 360)
+    assert [t[2] for t in tiles] == [360] * len(tiles) and tiles[0][0] == 0 and tiles[-1][0] + 360 == 640
+    assert all(b[0] - a[0] <= 0.6 * 360 + 1 for a, b in zip(tiles, tiles[1:]))
+    assert square_tiles(812, 720) == []       # nearly square: the full frame is enough
+    assert square_tiles(360, 640)[-1][:2] == (0, 280)
