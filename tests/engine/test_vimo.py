@@ -148,10 +148,10 @@ def test_positional_table_and_attention_maths():
 def test_crop_geometry_and_normalisation():
     img = np.zeros((100, 120, 3), np.uint8)
     img[40:60, 50:70] = (0, 0, 255)                      # a red square (BGR) centred at (60, 50)
-    out = crop(img, (60, 50), 40 / 200, size=40)           # 40 px of image -> 40 px of crop
+    out = crop(img, (60, 50), 40 / 200, size=40)           # TRAM's whole-pixel window: 41 px -> 40 px
     rgb = out.transpose(1, 2, 0) * IMAGENET_STD + IMAGENET_MEAN
     ys, xs = np.nonzero(rgb[..., 0] > 0.5)
-    assert (ys.min(), ys.max(), xs.min(), xs.max()) == (10, 29, 10, 29)
+    assert (ys.min(), ys.max(), xs.min(), xs.max()) == (11, 29, 11, 29)
     assert rgb[..., 2].max() < 1e-5                        # blue stays zero: BGR was turned into RGB
     corner = crop(img, (0, 0), 40 / 200, size=40)           # outside the image: zero padding
     np.testing.assert_allclose(corner[:, 0, 0], -IMAGENET_MEAN / IMAGENET_STD, atol=1e-6)

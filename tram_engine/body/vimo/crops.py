@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import torch
+from scipy import ndimage
 
 CROP_SIZE = 256
 DILATION = 1.2           # the demo's box dilation
@@ -21,23 +21,33 @@ def box_centre_scale(boxes: np.ndarray, dilation: float = DILATION) -> tuple[np.
 
 
 def crop(image_bgr: np.ndarray, centre, scale: float, size: int = CROP_SIZE) -> np.ndarray:
-    """Square crop of side 200*scale around centre, zero outside the image, resized to size x size.
+    """TRAM's crop (lib/utils/imutils.py `crop`, then scikit-image `resize` with its defaults and
+    `astype('uint8')`), returned as a normalised (3,size,size) float32 RGB array.
 
-    Returns a normalised (3,size,size) float32 RGB array. One affine warp does crop, pad and resize;
-    when shrinking a lot the image is blurred first, as an anti-aliased resize would.
+    The window is whole pixels, [int(c - h/2), int(c + h/2)) with h = 200*scale + 1e-6, zero outside
+    the image. The resize aligns pixel edges (not centres), first blurs every shrinking axis with a
+    Gaussian of sigma (factor - 1)/2, mirrors at the window's border, and the result is truncated.
     """
-    side = 200.0 * float(scale)
-    k = size / side
-    src = image_bgr
-    if k < 0.5:  # anti-alias like scikit-image's resize does when downsampling
-        sigma = (1.0 / k - 1.0) / 2.0
-        src = cv2.GaussianBlur(image_bgr, (0, 0), sigmaX=sigma, sigmaY=sigma)
+    h = 200.0 * float(scale) + 1e-6
     cx, cy = float(centre[0]), float(centre[1])
-    # box coordinates are continuous (pixel i spans [i, i+1)); the crop's left edge maps to 0
-    M = np.array([[k, 0.0, (side / 2 - cx) * k], [0.0, k, (side / 2 - cy) * k]])
-    out = cv2.warpAffine(src, M, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                         borderValue=(0, 0, 0))
-    rgb = out[..., ::-1].astype(np.float32) / 255.0
+    # int() truncates toward zero like numpy's astype(int) in TRAM's transform()
+    x0, x1 = int(cx - h / 2), int(cx + h / 2)
+    y0, y1 = int(cy - h / 2), int(cy + h / 2)
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError(f"VIMO crop window is empty (centre {cx:.1f},{cy:.1f}, scale {scale})")
+    H, W = image_bgr.shape[:2]
+    window = np.zeros((y1 - y0, x1 - x0, 3), np.float64)
+    sx0, sx1, sy0, sy1 = max(0, x0), min(W, x1), max(0, y0), min(H, y1)
+    if sx1 > sx0 and sy1 > sy0:
+        window[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = image_bgr[sy0:sy1, sx0:sx1, ::-1]
+    factors = np.array([window.shape[0] / size, window.shape[1] / size, 1.0])
+    resized = window
+    if np.any(factors > 1.0):  # skimage anti-aliases whenever any axis shrinks
+        resized = ndimage.gaussian_filter(window, np.maximum(0.0, (factors - 1.0) / 2.0), mode="mirror")
+    # skimage's mode 'reflect' is ndimage's 'mirror'; grid_mode aligns pixel edges
+    resized = ndimage.zoom(resized, 1.0 / factors, order=1, mode="mirror", grid_mode=True)
+    out = np.clip(resized, window.min(), window.max()).astype(np.uint8)
+    rgb = out.astype(np.float32) / 255.0
     return ((rgb - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1).copy()
 
 
