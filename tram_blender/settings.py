@@ -19,6 +19,8 @@ class Settings:
     person_height: float = 0.0
     smpl_model: str = ""
     cache_dir: str = ""
+    people: str = "all"           # the engine's --people: all, main or a count N
+    max_people: int = 8
 
 
 def get_settings(context=None) -> Settings:

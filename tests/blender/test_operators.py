@@ -215,3 +215,22 @@ def test_reconstruct_reports_the_real_footage_checks(clean_scene, stand_in, tmp_
     text = out.out + out.err
     assert "TRAM checks: FAIL" in text      # the stand-in's random take is no plausible person
     assert "TRAM: implausible root_speed (p0)" in text
+
+
+def test_reconstruct_request_passes_the_people_choice(clean_scene, tmp_path):
+    from tram_blender.ops.reconstruct import people_choice
+
+    video = _write_video(tmp_path / "walk.mp4")
+    source = VideoSource(str(video), "walk", 0, 10, 50, 25.0)
+    wm = bpy.context.window_manager
+    assert people_choice(wm) == ("all", 8)
+    wm.tram_people, wm.tram_people_count, wm.tram_max_people = "COUNT", 3, 2
+    people, max_people = people_choice(wm)
+    assert (people, max_people) == ("3", 3)
+    request = make_request(bpy.context, source, Settings(engine_python="/usr/bin/python3", cache_dir=str(tmp_path),
+                                                         people=people, max_people=max_people))
+    cmd = request.command
+    assert cmd[cmd.index("--people") + 1] == "3" and cmd[cmd.index("--max-people") + 1] == "3"
+    wm.tram_people = "MAIN"
+    assert people_choice(wm) == ("main", 2)
+    wm.tram_people = "ALL"

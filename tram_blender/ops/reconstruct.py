@@ -44,6 +44,7 @@ def make_request(context, source: VideoSource, settings) -> ReconstructRequest:
         args += ["--models", settings.models_dir]
     if settings.person_height > 0:
         args += ["--height", f"{settings.person_height:.3f}"]
+    args += ["--people", str(settings.people), "--max-people", str(settings.max_people)]
     return ReconstructRequest(source, output, engine_command(settings.engine_python, *args))
 
 
@@ -124,6 +125,7 @@ class TRAM_OT_reconstruct(bpy.types.Operator):
         settings = get_settings(context)
         if self.person_height > 0:
             settings.person_height = self.person_height
+        settings.people, settings.max_people = people_choice(context.window_manager)
         if self.video:
             path = bpy.path.abspath(self.video)
             source = VideoSource(path, Path(path).stem, 0, 0, 1, 0.0)
@@ -225,8 +227,28 @@ def _cancel_on_load(*_args):
     _active.clear()
 
 
+def people_choice(wm) -> tuple[str, int]:
+    """The panel's People choice as the engine's --people and --max-people values."""
+    choice = getattr(wm, "tram_people", "ALL")
+    count = int(getattr(wm, "tram_people_count", 2))
+    max_people = int(getattr(wm, "tram_max_people", 8))
+    if choice == "MAIN":
+        return "main", max_people
+    if choice == "COUNT":
+        return str(count), max(max_people, count)
+    return "all", max_people
+
+
 def register():
     wm = bpy.types.WindowManager
+    wm.tram_people = bpy.props.EnumProperty(name="People", default="ALL", items=[
+        ("ALL", "All", "Reconstruct every tracked person"),
+        ("MAIN", "Main", "Only the most prominent person (size x time in view)"),
+        ("COUNT", "Count", "The N most prominent people")])
+    wm.tram_people_count = bpy.props.IntProperty(name="Count", default=2, min=1, max=32,
+                                                 description="How many of the most prominent people")
+    wm.tram_max_people = bpy.props.IntProperty(name="Max People", default=8, min=1, max=32,
+                                               description="At most this many people (the most prominent)")
     wm.tram_progress = FloatProperty(name="TRAM Progress", min=0.0, max=1.0, subtype="FACTOR")
     wm.tram_status = StringProperty(name="TRAM Status")
     wm.tram_running = bpy.props.BoolProperty(name="TRAM Running")
@@ -240,6 +262,7 @@ def unregister():
     _cancel_on_load()
     bpy.utils.unregister_class(TRAM_OT_reconstruct)
     wm = bpy.types.WindowManager
-    for name in ("tram_progress", "tram_status", "tram_running"):
+    for name in ("tram_progress", "tram_status", "tram_running", "tram_people", "tram_people_count",
+                 "tram_max_people"):
         if hasattr(wm, name):
             delattr(wm, name)

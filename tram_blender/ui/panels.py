@@ -24,6 +24,12 @@ def draw_tram_panel(layout, context) -> None:
         row.scale_y = 1.4
         row.enabled = source is not None
         row.operator("tram.reconstruct", icon="ARMATURE_DATA")
+        row = layout.row(align=True)
+        row.prop(wm, "tram_people", expand=True)
+        if wm.tram_people == "COUNT":
+            row.prop(wm, "tram_people_count", text="")
+        if wm.tram_people != "MAIN":
+            layout.prop(wm, "tram_max_people")
     col = layout.column(align=True)
     col.operator("tram.import_result", icon="IMPORT")
     col.operator("tram.import_tram_folder", icon="FILE_FOLDER")
