@@ -9,17 +9,21 @@
 # --load        one busy loop per core for the whole stress, started and stopped here
 # --fresh-each  a new clone for every run (each run then sets up and renders from nothing)
 # --keep        keep the temporary clone(s) and logs
+# --overlay F   copy the working tree's F (relative to the repo) into each clone: an uncommitted
+#               edit to test with the committed rest (repeatable)
 # The clone is of the committed HEAD (uncommitted edits are not tested). ../shared next to the
 # repository is linked next to the clone, so tests that need the shared data run there too.
 set -euo pipefail
 
 runs=3 load=0 fresh_each=0 keep=0
+overlays=()
 while [ $# -gt 0 ]; do
     case "$1" in
         --runs) runs="$2"; shift 2 ;;
         --load) load=1; shift ;;
         --fresh-each) fresh_each=1; shift ;;
         --keep) keep=1; shift ;;
+        --overlay) overlays+=("$2"); shift 2 ;;
         *) echo "stress_suite: unknown option $1" >&2; exit 2 ;;
     esac
 done
@@ -44,6 +48,9 @@ clone() {
     local dest="$work/$1"
     mkdir -p "$dest"
     git clone --quiet "$repo" "$dest/repo"
+    for f in "${overlays[@]}"; do
+        cp "$repo/$f" "$dest/repo/$f"
+    done
     if [ -d "$repo/../shared" ]; then
         ln -s "$(cd "$repo/../shared" && pwd)" "$dest/shared"
     fi
@@ -58,7 +65,8 @@ if [ "$load" = 1 ]; then
     echo "stress_suite: $(nproc) busy loops running (pids ${busy_pids[*]})"
 fi
 
-echo "stress_suite: $runs run(s) of .ci/run, commit $(git -C "$repo" rev-parse --short HEAD), load=$load"
+echo "stress_suite: $runs run(s) of .ci/run, commit $(git -C "$repo" rev-parse --short HEAD)" \
+     "${overlays[*]:+with ${overlays[*]} from the working tree}, load=$load"
 clone_dir="$(clone clone0)"
 results=()
 failed=0

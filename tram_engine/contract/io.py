@@ -62,17 +62,23 @@ def save_result(result: Result, path: str | os.PathLike) -> Path:
             value = getattr(person, name)
             dtype = {"f": np.float32, "i": np.int64, "b": bool}[kind]
             arrays[f"people/{k}/{name}"] = np.asarray(value, dtype=dtype)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
+    except OSError as exc:
+        raise ResultFileError(f"{path}: cannot write the result there ({exc.strerror or exc})") from exc
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError):      # disk full, quota, I/O error: say so; the old file is untouched
+            raise ResultFileError(f"{path}: writing the result failed ({exc.strerror or exc}); "
+                                  "any earlier file there is unchanged") from exc
         raise
     return path
 

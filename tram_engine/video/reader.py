@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import fnmatch
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
 
-from .probe import VideoError, probe_video
+from .probe import VideoError, open_capture, probe_video
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
@@ -24,6 +25,7 @@ class FrameSource:
     names: list[str]           # per-frame file names (for masks / depth lookups)
     is_video: bool
     files: list | None = None  # folder sources: the frame files, in order
+    warnings: list = field(default_factory=list)
 
     def frames(self, start: int = 0, end: int | None = None, step: int = 1) -> Iterator[tuple[int, np.ndarray]]:
         """(index, BGR uint8 image) for index in [start, end) with the given step."""
@@ -36,9 +38,12 @@ class FrameSource:
                 img = cv2.imread(str(files[i]), cv2.IMREAD_COLOR)
                 if img is None:
                     raise VideoError(f"{files[i]}: cannot be read as an image")
+                if (img.shape[1], img.shape[0]) != (self.width, self.height):
+                    raise VideoError(f"{files[i]}: the frame is {img.shape[1]}x{img.shape[0]}, the folder's first "
+                                     f"frame {self.width}x{self.height} (every frame must be the same size)")
                 yield i, img
             return
-        cap = cv2.VideoCapture(self.path)
+        cap = open_capture(self.path)
         try:
             if start:
                 cap.set(cv2.CAP_PROP_POS_FRAMES, start)
@@ -63,6 +68,25 @@ def _folder_files(folder: Path, pattern: str | None) -> list[Path]:
     return files
 
 
+def _numbering_gaps(folder: Path, files: list[Path]) -> list[str]:
+    """A warning when the frame numbers in the file names skip unevenly (frames missing): the
+    frames are still taken in order, and masks and depth still match them by name."""
+    numbers = []
+    for p in files:
+        found = re.findall(r"\d+", p.stem)
+        if not found:
+            return []
+        numbers.append(int(found[-1]))
+    steps = np.diff(numbers)
+    if len(steps) == 0 or (steps == steps[0]).all() and steps[0] > 0:
+        return []
+    usual = int(np.median(steps))
+    jumps = [(a, b) for a, b, d in zip(numbers, numbers[1:], steps) if d != usual]
+    listed = ", ".join(f"{a} to {b}" for a, b in jumps[:5]) + (" ..." if len(jumps) > 5 else "")
+    return [f"{folder}: the frame numbering skips ({listed}; usually +{usual}): frames may be missing, and "
+            "times assume evenly spaced frames"]
+
+
 def open_frames(path: str | Path, fps: float | None = None, pattern: str | None = None) -> FrameSource:
     """A video file or a folder of frames sorted by name (optionally filtered by a glob pattern)."""
     import cv2
@@ -76,7 +100,7 @@ def open_frames(path: str | Path, fps: float | None = None, pattern: str | None 
         if first is None:
             raise VideoError(f"{files[0]}: cannot be read as an image")
         return FrameSource(str(path), fps, first.shape[1], first.shape[0], len(files), [p.name for p in files],
-                           False, files)
+                           False, files, _numbering_gaps(path, files))
     info = probe_video(path)
     if info.frame_count <= 0:
         raise VideoError(f"{path}: the video has no frames")
