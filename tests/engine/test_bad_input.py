@@ -251,8 +251,8 @@ def test_rgba_masks_give_the_same_camera_as_grey_masks(tmp_path):
     for folder in (grey, rgba):
         masks = load_masks(folder, names, range(12), (320, 240)).masks
         np.testing.assert_array_equal(masks[0], person > 0)
-        cams.append(estimate_camera(frames, masks, intrinsics=[300.0, 300.0, 160.0, 120.0],
-                                    lite_options=LiteOptions(mapper="incremental", max_features=1024)))   # one map: fast
+        one_map = LiteOptions(mapper="incremental", max_features=1024)      # one map per run: fast
+        cams.append(estimate_camera(frames, masks, intrinsics=[300.0, 300.0, 160.0, 120.0], lite_options=one_map))
     assert not cams[0].static and cams[0].valid.mean() > 0.9
     np.testing.assert_array_equal(cams[0].R, cams[1].R)
     np.testing.assert_array_equal(cams[0].t, cams[1].t)
