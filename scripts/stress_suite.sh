@@ -11,12 +11,13 @@
 # --keep        keep the temporary clone(s) and logs
 # --overlay F   copy the working tree's F (relative to the repo) into each clone: an uncommitted
 #               edit to test with the committed rest (repeatable)
+# --patch P     git apply the patch file P in each clone (repeatable)
 # The clone is of the committed HEAD (uncommitted edits are not tested). ../shared next to the
 # repository is linked next to the clone, so tests that need the shared data run there too.
 set -euo pipefail
 
 runs=3 load=0 fresh_each=0 keep=0
-overlays=()
+overlays=() patches=()
 while [ $# -gt 0 ]; do
     case "$1" in
         --runs) runs="$2"; shift 2 ;;
@@ -24,6 +25,7 @@ while [ $# -gt 0 ]; do
         --fresh-each) fresh_each=1; shift ;;
         --keep) keep=1; shift ;;
         --overlay) overlays+=("$2"); shift 2 ;;
+        --patch) patches+=("$(cd "$(dirname "$2")" && pwd)/$(basename "$2")"); shift 2 ;;
         *) echo "stress_suite: unknown option $1" >&2; exit 2 ;;
     esac
 done
@@ -51,6 +53,9 @@ clone() {
     for f in "${overlays[@]}"; do
         cp "$repo/$f" "$dest/repo/$f"
     done
+    for p in "${patches[@]}"; do
+        git -C "$dest/repo" apply "$p"
+    done
     if [ -d "$repo/../shared" ]; then
         ln -s "$(cd "$repo/../shared" && pwd)" "$dest/shared"
     fi
@@ -66,7 +71,7 @@ if [ "$load" = 1 ]; then
 fi
 
 echo "stress_suite: $runs run(s) of .ci/run, commit $(git -C "$repo" rev-parse --short HEAD)" \
-     "${overlays[*]:+with ${overlays[*]} from the working tree}, load=$load"
+     "${overlays[*]:+with ${overlays[*]} from the working tree}${patches[*]:+ patched by ${patches[*]}}, load=$load"
 clone_dir="$(clone clone0)"
 results=()
 failed=0
