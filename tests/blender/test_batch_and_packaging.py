@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _run(args, **kwargs):
-    return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=ROOT, timeout=300, **kwargs)
+    # The timeout only stops a hang: a loaded machine may take minutes.
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=ROOT, timeout=3600, **kwargs)
 
 
 def test_batch_converts_many_inputs_and_reports_failures(tmp_path, rng):
