@@ -34,6 +34,7 @@ from .settings import repo_root
 
 CLIPS = {"amass-hbp": ("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")}
 TEMPLATE_HEIGHT = 1.70   # stature of template_rest_joints(); AMASS translations are scaled by height / this
+GAIT_VERSION = 1         # bump when tram_engine/synth/gait.py changes the walk
 MIN_LOOP_S = 2.0
 FADE_S = 0.4
 
@@ -51,7 +52,14 @@ def shared_data_dir() -> Path:
 
 
 def motion_file(motion: str) -> Path:
-    """The .npz of a motion name (or path); a clear error when the shared data is absent."""
+    """The .npz of a motion name (or path); a clear error when the shared data is absent. The
+    procedural walk needs no data: it is written once into the synth cache."""
+    if motion == "procedural-walk":
+        from .gait import write_walk
+        from .generate import default_cache_dir
+
+        path = default_cache_dir() / "motions" / f"procedural-walk-{GAIT_VERSION}.npz"
+        return path if path.is_file() else write_walk(path)
     path = shared_data_dir().joinpath(*CLIPS[motion]) if motion in CLIPS else Path(motion)
     if not path.is_file():
         raise FileNotFoundError(

@@ -1,0 +1,178 @@
+"""Cameras that mostly rotate (pan, tilt, a handheld camera held in place) and cameras that zoom.
+
+A rotating camera sees every point through one homography per frame pair, H = K R K^-1, whatever
+its depth, so SfM finds no parallax and invents a translation from noise (a panning camera came
+out flying at 6-150 m/s). The test: fit a homography to the background tracks between keyframes;
+when points deviate from it by less than a pixel or two (no parallax) while the image moved, and
+K^-1 H K is a rotation for a plausible focal, the camera is rotation-dominant. Then the rotations
+come from the homographies with the centre held, the focal from the same homographies (the one that
+makes every K^-1 H K a rotation), and a zoom shows as a scale K2 K1^-1 that no rotation explains.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+PARALLAX_PX = 1.0             # off-homography residual of a rotation at 640 px (tracking noise)
+MIN_MOTION_PX = 3.0           # a pair whose tracks moved less says nothing about parallax
+ROTATION_SHARE = 0.8          # of the informative pairs, for the whole clip to be rotation-dominant
+ZOOM_FACTOR = 1.08            # a focal change larger than this over the clip is a zoom
+FOV_RANGE_DEG = (20.0, 120.0)  # where the focal search looks (horizontal)
+MIN_TRACKS = 20
+PERCENTILE = 80               # a near object over a fifth of the background still counts as parallax
+
+
+@dataclass
+class PairMotion:
+    a: int
+    b: int
+    H: np.ndarray             # b <- a, processing pixels
+    motion_px: float          # track displacement (its PERCENTILE)
+    parallax_px: float        # distance of the tracks from the homography (its PERCENTILE)
+    inliers: int
+
+
+@dataclass
+class MotionAnalysis:
+    label: str                        # "rotation" or "general"
+    pairs: list = field(default_factory=list)
+    rotation_share: float = 0.0
+    median_parallax_px: float = 0.0
+
+
+def _track(a: np.ndarray, b: np.ndarray, mask_a: np.ndarray | None):
+    allowed = None if mask_a is None else (mask_a == 0).astype(np.uint8) * 255
+    pts = cv2.goodFeaturesToTrack(a, maxCorners=600, qualityLevel=0.005, minDistance=max(4, a.shape[1] // 100),
+                                  mask=allowed, blockSize=7)
+    if pts is None or len(pts) < MIN_TRACKS:
+        return None, None
+    nxt, status, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=(21, 21), maxLevel=4)
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, winSize=(21, 21), maxLevel=4)
+    ok = (status.ravel() == 1) & (status_back.ravel() == 1) & (np.linalg.norm((back - pts).reshape(-1, 2), axis=1) < 0.5)
+    if ok.sum() < MIN_TRACKS:
+        return None, None
+    return pts.reshape(-1, 2)[ok], nxt.reshape(-1, 2)[ok]
+
+
+def pair_motion(a: np.ndarray, b: np.ndarray, mask_a=None, ia: int = 0, ib: int = 1) -> PairMotion | None:
+    p, q = _track(a, b, mask_a)
+    if p is None:
+        return None
+    H, inl = cv2.findHomography(p, q, cv2.RANSAC, 2.0, maxIters=2000, confidence=0.999)
+    if H is None:
+        return None
+    proj = cv2.perspectiveTransform(p[None], H)[0]
+    residual = np.linalg.norm(proj - q, axis=1)
+    return PairMotion(ia, ib, H, float(np.percentile(np.linalg.norm(q - p, axis=1), PERCENTILE)),
+                      float(np.percentile(residual, PERCENTILE)), int(inl.sum()))
+
+
+def analyse(grays, masks, keyframes, parallax_px: float = PARALLAX_PX) -> MotionAnalysis:
+    """Pairs of consecutive keyframes; the clip is rotation-dominant when most informative pairs
+    show no parallax (thresholds in processing pixels, scaled to the width from 640)."""
+    width_scale = grays[0].shape[1] / 640.0
+    pairs = []
+    for a, b in zip(keyframes, keyframes[1:]):
+        pm = pair_motion(grays[a], grays[b], None if masks is None else masks[a], a, b)
+        if pm is not None:
+            pairs.append(pm)
+    informative = [p for p in pairs if p.motion_px >= MIN_MOTION_PX * width_scale]
+    if not informative:
+        return MotionAnalysis("general", pairs)
+    flat = [p.parallax_px <= parallax_px * width_scale for p in informative]
+    share = float(np.mean(flat))
+    label = "rotation" if share >= ROTATION_SHARE else "general"
+    return MotionAnalysis(label, pairs, share, float(np.median([p.parallax_px for p in informative])))
+
+
+def _K(f: float, size) -> np.ndarray:
+    w, h = size
+    return np.array([[f, 0, w / 2.0], [0, f, h / 2.0], [0, 0, 1.0]])
+
+
+def _normalised(H: np.ndarray, K: np.ndarray) -> np.ndarray:
+    M = np.linalg.inv(K) @ H @ K
+    return M / np.cbrt(np.linalg.det(M))
+
+
+def rotation_residual(H: np.ndarray, K: np.ndarray) -> float:
+    """How far K^-1 H K is from a rotation (0 for a pure rotation with this K)."""
+    M = _normalised(H, K)
+    return float(np.linalg.norm(M.T @ M - np.eye(3)))
+
+
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    return R if np.linalg.det(R) > 0 else U @ np.diag([1, 1, -1]) @ Vt
+
+
+def focal_from_homographies(Hs, size, fov_range=FOV_RANGE_DEG) -> float | None:
+    """The focal (pixels, fx = fy) that makes every K^-1 H K most nearly a rotation, searched over the
+    horizontal field of view range; None when the rotations are too small to tell."""
+    w = size[0]
+    Hs = [H for H in Hs if rotation_angle(H, _K(w, size)) > np.radians(1.0)]
+    if len(Hs) < 2:
+        return None
+    lo, hi = (0.5 * w / np.tan(np.radians(d) / 2) for d in (fov_range[1], fov_range[0]))
+    grid = np.geomspace(lo, hi, 120)
+    cost = np.array([np.median([rotation_residual(H, _K(f, size)) for H in Hs]) for f in grid])
+    k = int(np.argmin(cost))
+    if k in (0, len(grid) - 1):
+        return None                     # the best focal lies outside the plausible range
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    for _ in range(30):                 # golden-section refinement between the grid neighbours
+        m1, m2 = a + 0.382 * (b - a), a + 0.618 * (b - a)
+        c1 = np.median([rotation_residual(H, _K(m1, size)) for H in Hs])
+        c2 = np.median([rotation_residual(H, _K(m2, size)) for H in Hs])
+        a, b = (a, m2) if c1 < c2 else (m1, b)
+    return float(0.5 * (a + b))
+
+
+def rotation_angle(H: np.ndarray, K: np.ndarray) -> float:
+    R = nearest_rotation(_normalised(H, K))
+    return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+
+
+def with_focal_scaled(K: np.ndarray, s: float) -> np.ndarray:
+    out = K.copy()
+    out[0, 0] *= s
+    out[1, 1] *= s
+    return out
+
+
+def zoom_factor(H: np.ndarray, K: np.ndarray) -> float:
+    """Focal ratio s = f_b / f_a of H = K_b R K_a^-1 (same principal point): K_a^-1 K_b = diag(s, s, 1),
+    so K_a^-1 H K_a = diag(s, s, 1) R has singular values proportional to (s, s, 1)."""
+    sv = np.linalg.svd(np.linalg.inv(K) @ H @ K, compute_uv=False)     # descending
+    if sv[0] / sv[1] < sv[1] / sv[2]:          # (s, s, 1): zooming in
+        return float(np.sqrt(sv[0] * sv[1]) / sv[2])
+    return float(np.sqrt(sv[1] * sv[2]) / sv[0])   # (1, s, s): zooming out
+
+
+def chain_rotations(grays, masks, K: np.ndarray, reporter=None):
+    """From frame-to-frame homographies, the first camera as the world: camera-to-world rotations
+    (F,3,3) for a fixed focal, the same for a focal that follows the zoom, the focal ratio of each
+    frame to frame 0, and (F,) bool measured (False: held from the frame before)."""
+    n = len(grays)
+    fixed, zoomed = np.tile(np.eye(3), (n, 1, 1)), np.tile(np.eye(3), (n, 1, 1))
+    measured = np.ones(n, bool)
+    zoom = np.ones(n)
+    K_inv = np.linalg.inv(K)
+    for i in range(1, n):
+        pm = pair_motion(grays[i - 1], grays[i], None if masks is None else masks[i - 1], i - 1, i)
+        if pm is None:
+            fixed[i], zoomed[i], zoom[i], measured[i] = fixed[i - 1], zoomed[i - 1], zoom[i - 1], False
+            continue
+        s = zoom_factor(pm.H, K)
+        zoom[i] = zoom[i - 1] * s
+        K_prev, K_here = with_focal_scaled(K, zoom[i - 1]), with_focal_scaled(K, zoom[i])
+        # x_i = K_i R K_(i-1)^-1 x_(i-1) with R the rotation from camera i-1 to camera i
+        fixed[i] = fixed[i - 1] @ nearest_rotation(K_inv @ pm.H @ K).T
+        zoomed[i] = zoomed[i - 1] @ nearest_rotation(np.linalg.inv(K_here) @ pm.H @ K_prev).T
+        if reporter is not None and i % 20 == 0:
+            reporter.progress("camera", i, n, "rotation")
+    return fixed, zoomed, zoom, measured
