@@ -141,3 +141,14 @@ def test_people_file_round_trip_and_per_person_masks(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"nope")
     with pytest.raises(ValueError, match="junk.npz: not a people file"):
         load_people(tmp_path / "junk.npz")
+
+
+def test_lost_person_found_again_at_another_size():
+    # A pilot sits down in the harness while hidden: back 8 frames later at half the height.
+    def scene(f):
+        if f < 40:
+            return [(0, 300 + 2 * f, 300, 200)]
+        return [] if f < 48 else [(0, 400, 330, 100)]
+
+    tracks = _run(scene, 80)
+    assert len(tracks) == 1 and len(tracks[0].frames) == 72

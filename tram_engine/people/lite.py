@@ -60,7 +60,9 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate + 1, 2 * dilate + 1))
     detector = MultiPoseDetector((W, H), fps, max_poses=max_poses, scan_every=scan_every)
     to_source = 1.0 / detector.scale
-    track = Tracker(tracker or TrackerSettings(max_lost_frames=int(round(10 * (fps or 30.0)))))
+    # A short clip still has people: a track needs a third of it at most (and at least 3 frames).
+    track = Tracker(tracker or TrackerSettings(max_lost_frames=int(round(10 * (fps or 30.0))),
+                                               min_track_frames=min(15, max(3, (total or 45) // 3))))
     poses: dict[tuple, tuple] = {}
     count = 0
     try:

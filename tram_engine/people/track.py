@@ -130,7 +130,8 @@ class Tracker:
         iou = float(box_iou(pred, box)[0, 0])
         centre = np.linalg.norm(_cxcywh(pred)[:2] - _cxcywh(box)[:2]) / max(h, 1.0)
         size = abs(np.log(max(box[3] - box[1], 1.0) / max(h, 1.0)))
-        if (iou < 0.1 and centre > 0.6) or size > np.log(2.5):
+        gap = frame - t.last_frame
+        if (iou < 0.1 and centre > 0.45 + 0.15 * gap) or size > np.log(2.5):
             return INFEASIBLE
         shift = _cxcywh(pred)[:2] - _cxcywh(t.boxes[-1])[:2]
         moved = t.keypoints[-1].copy()
@@ -148,7 +149,8 @@ class Tracker:
         app_d = bhattacharyya(t.appearance, app)
         # The further a lost person could have gone, the more the match rests on appearance.
         reach = 0.6 + 0.08 * gap
-        if centre > reach or size > np.log(1.6 + 0.01 * gap) or app_d > s.max_appearance_distance:
+        # Size may change a lot while lost (a pilot sits down in the harness, a runner comes closer).
+        if centre > reach or size > np.log(2.0 + 0.02 * gap) or app_d > s.max_appearance_distance:
             return INFEASIBLE
         return 1.0 + centre / reach + 2.0 * app_d
 
