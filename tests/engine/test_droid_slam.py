@@ -168,6 +168,7 @@ def _line_state(n=10, options=None):
     s.fmaps, s.hidden, s.inp = (torch.randn(n, 128, 8, 12) for _ in range(3))
     s.cells = torch.zeros(n, 8, 12, dtype=torch.bool)
     s.eta, s.upmask = torch.zeros(n, 8, 12), torch.zeros(n, 576, 8, 12)
+    s.up_disps = s.disps.clone()
     s.tstamp = list(range(0, 3 * n, 3))
     s.max_factors = 1000
     return s

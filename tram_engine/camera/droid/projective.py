@@ -13,7 +13,8 @@ import torch
 from . import lie
 
 MIN_DEPTH = 0.2     # homogeneous z (target depth / source depth) below which a point does not count
-BA_MIN_DEPTH = 0.25  # the same cut in DROID's CUDA BA kernel
+BA_MIN_DEPTH = 0.25  # the same cut in DROID's CUDA BA and frame-distance kernels
+NEAR_Z = 0.1         # DROID's proj(): a point with z below this is projected as if z were 1
 
 
 def pixel_grid(h: int, w: int, dtype=torch.float32, device=None) -> torch.Tensor:
@@ -41,8 +42,11 @@ def transform(T: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
 
 
 def project(P: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Pinhole projection as DROID's geom/projective_ops.py proj(): z < 0.1 (near or behind the
+    camera) is replaced by 1, and those coordinates go on to the motion features and lookups."""
     fx, fy, cx, cy = (K[..., i, None, None] for i in range(4))
-    Z = P[..., 2].clamp(min=0.1 * MIN_DEPTH)   # keep the division finite; such points are invalid anyway
+    Z = P[..., 2]
+    Z = torch.where(Z < NEAR_Z, torch.ones_like(Z), Z)
     return torch.stack([fx * P[..., 0] / Z + cx, fy * P[..., 1] / Z + cy], dim=-1)
 
 
@@ -90,16 +94,26 @@ def induced_flow(poses, disps, K, ii, jj):
 
 
 def frame_distance(poses, disps, K, ii, jj, beta: float = 0.3) -> torch.Tensor:
-    """Mean induced flow per edge, mixing full motion (beta) and translation only (1 - beta), as
-    DROID's keyframe tests do; 1000 where under 75 % of the pixels stay in front of the camera."""
-    flow, valid = induced_flow(poses, disps, K, ii, jj)
+    """DROID's frame_distance kernel, one direction: per pixel, the induced flow of the full motion
+    (weight beta) and of the translation alone (1 - beta), each counted only where its own
+    transformed z exceeds 0.25; the weighted sum over the weight of the counted pixels, or 1000 when
+    that weight is under 75 % of the total."""
+    h, w = disps.shape[-2:]
+    grid = pixel_grid(h, w, disps.dtype, disps.device)
     T_ij = relative(poses, ii, jj)
     t_only = torch.cat([T_ij[..., :3], lie.identity(T_ij.shape[:-1], T_ij.dtype, T_ij.device)[..., 3:]], dim=-1)
     P_i = unproject(disps[ii], K[ii])
-    h, w = disps.shape[-2:]
-    flow_t = project(transform(t_only, P_i), K[jj]) - pixel_grid(h, w, disps.dtype, disps.device)
-    mag = beta * flow.norm(dim=-1) + (1 - beta) * flow_t.norm(dim=-1)
-    v = valid.to(mag.dtype)
-    count = v.sum((-2, -1))
-    mean = (mag * v).sum((-2, -1)) / count.clamp(min=1)
-    return torch.where(count >= 0.75 * h * w, mean, torch.full_like(mean, 1000.0))
+    accum = valid = 0.0
+    for T, weight in ((T_ij, beta), (t_only, 1.0 - beta)):
+        P_j = transform(T, P_i)
+        Z = P_j[..., 2]
+        ok = Z > BA_MIN_DEPTH
+        Zs = torch.where(ok, Z, torch.ones_like(Z))          # uncounted pixels: any finite value
+        uv = torch.stack([K[jj][:, 0, None, None] * P_j[..., 0] / Zs + K[jj][:, 2, None, None],
+                          K[jj][:, 1, None, None] * P_j[..., 1] / Zs + K[jj][:, 3, None, None]], dim=-1)
+        flow = (uv - grid).norm(dim=-1)
+        accum = accum + weight * torch.where(ok, flow, torch.zeros_like(flow)).sum((-2, -1))
+        valid = valid + weight * ok.to(flow.dtype).sum((-2, -1))
+    total = float(h * w)          # beta + (1 - beta) per pixel
+    mean = accum / torch.where(valid > 0, valid, torch.ones_like(valid))
+    return torch.where(valid / (total + 1e-8) < 0.75, torch.full_like(mean, 1000.0), mean)

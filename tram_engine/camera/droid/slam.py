@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from ..base import CameraEstimate
 from . import lie
@@ -25,6 +26,7 @@ from .projective import frame_distance, pixel_grid, reproject
 
 SLAM_AREA = 384 * 512
 FOCAL_CANDIDATES = tuple(range(500, 1401, 100))
+MAX_KEYFRAMES = 512       # TRAM's DepthVideo buffer (slam_utils.py --buffer)
 
 
 @dataclass
@@ -49,6 +51,10 @@ class SlamOptions:
     low_memory: bool = False                  # frontend without stored volumes (filler, global BA never store)
     area: int = SLAM_AREA                     # image area the frames are resized to (TRAM: 384 x 512)
     device: str = "cpu"
+    # "auto": TRAM's fp16 autocast with float16 feature, hidden and context storage on CUDA, fp32
+    # elsewhere; or "fp32", "fp16", "bf16". Geometry and BA always run in float32/float64.
+    precision: str = "auto"
+    max_keyframes: int = MAX_KEYFRAMES        # 0: no cap
 
 
 def slam_size(H0: int, W0: int, area: int = SLAM_AREA) -> tuple[int, int, int, int]:
@@ -56,6 +62,15 @@ def slam_size(H0: int, W0: int, area: int = SLAM_AREA) -> tuple[int, int, int, i
     s = np.sqrt(area / (H0 * W0))
     h1, w1 = int(H0 * s), int(W0 * s)
     return h1, w1, h1 - h1 % 8, w1 - w1 % 8
+
+
+def resample_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """TRAM's preprocess_masks: the uint8 0/1 mask through torchvision Resize(antialias=True), i.e. an
+    antialiased bilinear resize rounded back to uint8 (half to even: exactly 0.5 is not a person).
+    size: (H, W). Returns bool."""
+    m = torch.from_numpy((np.asarray(mask) > 0).astype(np.float32))[None, None]
+    r = F.interpolate(m, size=size, mode="bilinear", align_corners=False, antialias=True)
+    return (torch.round(r[0, 0]) > 0).numpy()
 
 
 def prepare(frames, masks, area: int = SLAM_AREA):
@@ -67,10 +82,9 @@ def prepare(frames, masks, area: int = SLAM_AREA):
         img = cv2.resize(frame, (w1, h1))[:H, :W].copy()          # OpenCV's default (bilinear), as DROID's reader
         mask = None if masks is None else masks[n]
         if mask is not None:
-            m = (np.asarray(mask) > 0).astype(np.float32)
-            # TRAM stretches the mask straight to (H, W) and to (H/8, W/8), rounding at 0.5
-            img[cv2.resize(m, (W, H), interpolation=cv2.INTER_AREA) >= 0.5] = 0
-            cells.append(cv2.resize(m, (W // 8, H // 8), interpolation=cv2.INTER_AREA) >= 0.5)
+            # TRAM stretches the mask straight to (H, W) and to (H/8, W/8)
+            img[resample_mask(mask, (H, W))] = 0
+            cells.append(resample_mask(mask, (H // 8, W // 8)))
         else:
             cells.append(np.zeros((H // 8, W // 8), bool))
         images.append(torch.from_numpy(img).permute(2, 0, 1))
@@ -78,9 +92,9 @@ def prepare(frames, masks, area: int = SLAM_AREA):
 
 
 def _sane(coords: torch.Tensor) -> torch.Tensor:
-    """Reprojections far outside the image read zero correlation anyway; bounding them keeps the
-    network's input finite when the poses are wild (an untrained network, a lost track)."""
-    return torch.nan_to_num(coords, nan=-1e4).clamp(-1e4, 1e4)
+    """Finite coordinates pass as DROID computes them; only a non-finite one (poses gone wild, where
+    DROID would carry NaN on) is put far outside the image, where it reads zero correlation."""
+    return torch.nan_to_num(coords, nan=-1e4, posinf=1e4, neginf=-1e4)
 
 
 def mask_weights(weight: torch.Tensor, cells: torch.Tensor, ii: torch.Tensor) -> torch.Tensor:
@@ -117,6 +131,14 @@ class DroidSLAM:
         # frontend: a stored volume per edge, as DROID; global BA, filler, low_memory: built per lookup
         self.dense_corr = not self.opt.low_memory
         self.stats = {"update_calls": 0}
+        self.amp_dtype = _amp_dtype(self.opt.precision, self.dev)
+        self.store_dtype = self.amp_dtype or torch.float32
+        self.filter_context: tuple | None = None    # the motion filter's (hidden, inp) of the last keyframe
+        self.up_disps: torch.Tensor | None = None   # the disparities each keyframe was last upsampled from
+
+    def amp(self):
+        return torch.autocast(self.dev.type, dtype=self.amp_dtype or torch.float32,
+                              enabled=self.amp_dtype is not None)
 
     # -- keyframe buffers ---------------------------------------------------------------------
 
@@ -135,6 +157,7 @@ class DroidSLAM:
         cat = (lambda a, b: b if a is None else torch.cat([a, b]))
         self.poses, self.disps = cat(self.poses, pose), cat(self.disps, disp)
         self.fmaps, self.hidden, self.inp = cat(self.fmaps, fmap), cat(self.hidden, hidden), cat(self.inp, inp)
+        self.up_disps = cat(self.up_disps, disp)
         self.cells = cat(self.cells, cells[None].to(self.dev))
         self.eta = cat(self.eta, torch.full((1, h, w), 1e-6, device=self.dev))
         self.upmask = cat(self.upmask, torch.zeros(1, 576, h, w, device=self.dev))
@@ -142,7 +165,7 @@ class DroidSLAM:
 
     def _remove_keyframe(self, k: int):
         keep = [i for i in range(self.count) if i != k]
-        for name in ("poses", "disps", "fmaps", "hidden", "inp", "cells", "eta", "upmask"):
+        for name in ("poses", "disps", "fmaps", "hidden", "inp", "cells", "eta", "upmask", "up_disps"):
             setattr(self, name, getattr(self, name)[keep])
         del self.tstamp[k]
         for attr in ("edges", "inactive"):
@@ -159,24 +182,36 @@ class DroidSLAM:
 
     def encode(self, image: torch.Tensor):
         x = DroidNet.normalise(image[None].to(self.dev))
-        hidden, inp = self.net.context(x)
-        return self.net.features(x), hidden, inp
+        with self.amp():
+            hidden, inp = self.net.context(x)
+            fmap = self.net.features(x)
+        return fmap.to(self.store_dtype), hidden.to(self.store_dtype), inp.to(self.store_dtype)
 
     def motion_filter(self, t: int, image: torch.Tensor, cells: torch.Tensor) -> bool:
-        """Adds frame t as a keyframe when the update operator's flow from the last keyframe is large."""
+        """Adds frame t as a keyframe when the update operator's flow from the last keyframe is large.
+
+        As DROID's motion_filter.py:69, keyframe 0 is stored with channel 0 of its hidden state and
+        context broadcast to all 128 channels (net[0,0], inp[0,0]); the filter itself and every
+        later keyframe use the full maps."""
         fmap, hidden, inp = self.encode(image)
         if self.count == 0:
-            self._append(t, fmap, hidden, inp, cells)
+            self.filter_context = (hidden, inp)
+            self._append(t, fmap, hidden[:, :1].expand_as(hidden).clone(), inp[:, :1].expand_as(inp).clone(), cells)
             return True
         h, w = fmap.shape[-2:]
         coords = pixel_grid(h, w, device=self.dev)[None]
-        corr = CorrPyramid(self.fmaps[-1:], fmap)(coords)
         zero = torch.zeros(1, 4, h, w, device=self.dev)
-        c = self.net.update.corr_encoder(corr)
-        m = self.net.update.flow_encoder(zero)
-        gru = self.net.update.gru(self.hidden[-1:], self.inp[-1:], c, m)
-        delta = self.net.update.delta(gru)
+        with self.amp():
+            corr = CorrPyramid(self.fmaps[-1:], fmap)(coords)
+            c = self.net.update.corr_encoder(corr)
+            m = self.net.update.flow_encoder(zero)
+            gru = self.net.update.gru(*self.filter_context, c, m)
+            delta = self.net.update.delta(gru).float()
         if float(delta.norm(dim=1).mean()) > self.opt.filter_thresh:
+            if 0 < self.opt.max_keyframes <= self.count:
+                raise RuntimeError(f"DROID-SLAM keeps at most {self.opt.max_keyframes} keyframes (TRAM's buffer) and "
+                                   f"frame {t} would be one more: track a shorter frame range (--start/--end)")
+            self.filter_context = (hidden, inp)
             self._append(t, fmap, hidden, inp, cells)
             return True
         return False
@@ -192,8 +227,9 @@ class DroidSLAM:
 
     def _new_edges(self, ii, jj) -> _Edges:
         coords, _ = reproject(self.poses, self.disps, self.K8.expand(self.count, 4), ii, jj)
-        corr = [CorrPyramid(self.fmaps[i:i + 1], self.fmaps[j:j + 1]) for i, j in zip(ii.tolist(), jj.tolist())] \
-            if self.dense_corr else []
+        with self.amp():
+            corr = [CorrPyramid(self.fmaps[i:i + 1], self.fmaps[j:j + 1]) for i, j in zip(ii.tolist(), jj.tolist())] \
+                if self.dense_corr else []
         return _Edges(ii, jj, self.hidden[ii].clone(), coords, torch.zeros_like(coords),
                       torch.zeros(len(ii), dtype=torch.long, device=self.dev), corr)
 
@@ -279,7 +315,7 @@ class DroidSLAM:
                     d[(i - t0) * ncols + (j - t1)] = float("inf")
         for k in torch.argsort(d).tolist():
             if d[k] > thresh:
-                break
+                continue          # factor_graph.py:374: a suppressed candidate is passed over, not the end
             if len(es) > self.max_factors:
                 break
             i, j = int(ii[k]), int(jj[k])
@@ -290,8 +326,11 @@ class DroidSLAM:
             self.add_edges(list(a), list(b), remove)
 
     def update(self, t0: int | None = None, t1: int | None = None, ba_iters: int = 3, lm=1e-4, ep=0.1,
-               low_memory: bool = False, corr_fn=None):
-        """One update-operator pass over the active edges, TRAM's weight masking, then BA."""
+               low_memory: bool = False, corr_fn=None, global_ba: bool = False):
+        """One update-operator pass over the active edges, TRAM's weight masking, then BA.
+
+        The disparities a keyframe is upsampled from follow DROID: the frontend's update upsamples
+        after its BA, the global BA's update_lowmem before it (factor_graph.py:296-297, BA at :315)."""
         e = self.edges
         K = self.K8.expand(self.count, 4)
         coords = _sane(reproject(self.poses, self.disps, K, e.ii, e.jj)[0])
@@ -309,15 +348,22 @@ class DroidSLAM:
                 v = torch.nonzero((e.ii >= first) & (e.ii < first + 8)).squeeze(1)
                 if len(v) == 0:
                     continue
-                corr = corr_fn(coords[v], e.ii[v], e.jj[v])
-                net[v], delta[v], weight[v], sources, eta, upmask = self.net.update(
-                    e.net[v], self.inp[e.ii[v]], corr, motion[v], e.ii[v])
-                self.eta[sources], self.upmask[sources] = eta, upmask
+                with self.amp():
+                    corr = corr_fn(coords[v], e.ii[v], e.jj[v])
+                    net[v], d, wt, sources, eta, upmask = self.net.update(
+                        e.net[v], self.inp[e.ii[v]], corr, motion[v], e.ii[v])
+                delta[v], weight[v] = d.float(), wt.float()
+                self.eta[sources], self.upmask[sources] = eta.float(), upmask.float()
         else:
-            corr = torch.cat([c(coords[n:n + 1]) for n, c in enumerate(e.corr)])
-            net, delta, weight, sources, eta, upmask = self.net.update(e.net, self.inp[e.ii], corr, motion, e.ii)
-            self.eta[sources], self.upmask[sources] = eta, upmask
-        e.net, e.target = net, coords + delta
+            with self.amp():
+                corr = torch.cat([c(coords[n:n + 1]) for n, c in enumerate(e.corr)])
+                net, delta, weight, sources, eta, upmask = self.net.update(e.net, self.inp[e.ii], corr, motion, e.ii)
+            delta, weight = delta.float(), weight.float()
+            self.eta[sources], self.upmask[sources] = eta.float(), upmask.float()
+        sources = torch.unique(e.ii)
+        if global_ba:
+            self.up_disps[sources] = self.disps[sources]
+        e.net, e.target = net.to(self.store_dtype), coords + delta
         e.weight = mask_weights(weight, self.cells, e.ii)
         self.stats["update_calls"] += 1
         if t0 is None:
@@ -330,6 +376,8 @@ class DroidSLAM:
             wts = torch.cat([self.inactive.weight[m], wts])
         self.poses, self.disps = bundle_adjust(self.poses, self.disps, K, target, wts, self.eta, ii, jj, t0=t0,
                                                t1=t1, iters=ba_iters, lm=lm, ep=ep)
+        if not global_ba:
+            self.up_disps[sources] = self.disps[sources]
         e.age += 1
 
     # -- stages ---------------------------------------------------------------------------------
@@ -381,7 +429,7 @@ class DroidSLAM:
         self.proximity_edges(0, 0, rad=o.backend_radius, nms=o.backend_nms, thresh=o.backend_thresh, beta=o.beta)
         corr_fn = OnTheFlyCorr(self.fmaps)
         for _ in range(steps):
-            self.update(t0=1, t1=t, ba_iters=2, lm=1e-5, ep=1e-2, low_memory=True, corr_fn=corr_fn)
+            self.update(t0=1, t1=t, ba_iters=2, lm=1e-5, ep=1e-2, low_memory=True, corr_fn=corr_fn, global_ba=True)
 
     def reprojection_error(self) -> float:
         """TRAM's cal_err: mean |target - reprojection| over the final graph, 1/8-res pixels."""
@@ -413,9 +461,7 @@ class DroidSLAM:
         poses = torch.cat([self.poses, P])
         disps = torch.cat([self.disps, torch.ones((m,) + self.disps.shape[1:], device=self.dev)])
         cells = torch.cat([self.cells, torch.zeros((m,) + self.cells.shape[1:], dtype=torch.bool, device=self.dev)])
-        frames = torch.arange(M, M + m, device=self.dev)
-        ii = torch.cat([k0.to(self.dev), k1.to(self.dev)])
-        jj = torch.cat([frames, frames])
+        ii, jj = filler_edges(k0.to(self.dev), k1.to(self.dev), torch.arange(M, M + m, device=self.dev))
         K = self.K8.expand(M + m, 4)
         coords, _ = reproject(poses, disps, K, ii, jj)
         net = self.hidden[ii].clone()
@@ -425,16 +471,35 @@ class DroidSLAM:
         for _ in range(6):
             coords = _sane(reproject(poses, disps, K, ii, jj)[0])
             motion = torch.cat([coords - grid, target - coords], dim=-1).permute(0, 3, 1, 2)
-            net, delta, weight, _, _, _ = self.net.update(net, self.inp[ii], corr(coords, ii, jj), motion, ii)
-            target = coords + delta
+            with self.amp():
+                net, delta, weight, _, _, _ = self.net.update(net, self.inp[ii], corr(coords, ii, jj), motion, ii)
+            target, weight = coords + delta.float(), weight.float()
             weight = mask_weights(weight, cells, ii)
             poses, _ = bundle_adjust(poses, disps, K, target, weight, None, ii, jj, t0=M, t1=M + m, iters=3,
                                      motion_only=True)
         return poses[M:]
 
     def upsampled_depths(self) -> torch.Tensor:
-        """Keyframe disparities at the SLAM image size by the network's convex upsampling."""
-        return convex_upsample(self.disps, self.upmask)
+        """Keyframe disparities at the SLAM image size by the network's convex upsampling (DROID's
+        disps_up, which TRAM's metric scale reads)."""
+        return convex_upsample(self.up_disps, self.upmask)
+
+
+def filler_edges(k0: torch.Tensor, k1: torch.Tensor, frames: torch.Tensor):
+    """The trajectory filler's edges (k0 -> frame) then (k1 -> frame). DROID adds the second batch
+    through its repeat filter (trajectory_filler.py:73-74, factor_graph.py:96), so after the last
+    keyframe, where k1 == k0, the edge is there once."""
+    second = k1 != k0
+    return torch.cat([k0, k1[second]]), torch.cat([frames, frames[second]])
+
+
+def _amp_dtype(precision: str, device: torch.device):
+    if precision == "auto":
+        precision = "fp16" if device.type == "cuda" else "fp32"
+    table = {"fp32": None, "fp16": torch.float16, "bf16": torch.bfloat16}
+    if precision not in table:
+        raise ValueError(f"DROID precision must be auto, fp32, fp16 or bf16, not {precision!r}")
+    return table[precision]
 
 
 def run_slam(net: DroidNet, images: torch.Tensor, cells: torch.Tensor, K8: torch.Tensor,
