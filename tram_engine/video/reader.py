@@ -13,6 +13,20 @@ import numpy as np
 from .probe import VideoError, open_capture, probe_video
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+# "decoded": the frames as decoded; "tram": every frame written to JPEG and read back, as TRAM's
+# demo extracts its frames (cv2.imwrite to images/NNNN.jpg at OpenCV's default quality, then imread)
+FRAME_MODES = ("decoded", "tram")
+TRAM_JPEG_QUALITY = 95
+
+
+def jpeg_round_trip(image: np.ndarray, quality: int = TRAM_JPEG_QUALITY) -> np.ndarray:
+    """The BGR image as OpenCV writes it to JPEG at `quality` and reads it back."""
+    import cv2
+
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise VideoError(f"a {image.shape} frame could not be encoded as JPEG")
+    return cv2.imdecode(data, cv2.IMREAD_COLOR)
 
 
 @dataclass
@@ -26,9 +40,16 @@ class FrameSource:
     is_video: bool
     files: list | None = None  # folder sources: the frame files, in order
     warnings: list = field(default_factory=list)
+    mode: str = "decoded"      # one of FRAME_MODES
 
     def frames(self, start: int = 0, end: int | None = None, step: int = 1) -> Iterator[tuple[int, np.ndarray]]:
-        """(index, BGR uint8 image) for index in [start, end) with the given step."""
+        """(index, BGR uint8 image) for index in [start, end) with the given step; with mode "tram"
+        each image has been through TRAM's JPEG round trip."""
+        if self.mode == "tram":
+            return ((i, jpeg_round_trip(img)) for i, img in self._decoded(start, end, step))
+        return self._decoded(start, end, step)
+
+    def _decoded(self, start: int, end: int | None, step: int) -> Iterator[tuple[int, np.ndarray]]:
         import cv2
 
         end = self.frame_count if end is None else min(end, self.frame_count)
@@ -87,10 +108,14 @@ def _numbering_gaps(folder: Path, files: list[Path]) -> list[str]:
             "times assume evenly spaced frames"]
 
 
-def open_frames(path: str | Path, fps: float | None = None, pattern: str | None = None) -> FrameSource:
-    """A video file or a folder of frames sorted by name (optionally filtered by a glob pattern)."""
+def open_frames(path: str | Path, fps: float | None = None, pattern: str | None = None,
+                mode: str = "decoded") -> FrameSource:
+    """A video file or a folder of frames sorted by name (optionally filtered by a glob pattern);
+    mode "tram" hands out every frame after TRAM's JPEG round trip (quality 95)."""
     import cv2
 
+    if mode not in FRAME_MODES:
+        raise ValueError(f"frames must be one of {', '.join(FRAME_MODES)}, not {mode!r}")
     path = Path(path)
     if path.is_dir():
         files = _folder_files(path, pattern)
@@ -100,9 +125,9 @@ def open_frames(path: str | Path, fps: float | None = None, pattern: str | None 
         if first is None:
             raise VideoError(f"{files[0]}: cannot be read as an image")
         return FrameSource(str(path), fps, first.shape[1], first.shape[0], len(files), [p.name for p in files],
-                           False, files, _numbering_gaps(path, files))
+                           False, files, _numbering_gaps(path, files), mode)
     info = probe_video(path)
     if info.frame_count <= 0:
         raise VideoError(f"{path}: the video has no frames")
     return FrameSource(str(path), fps or info.fps, info.width, info.height, info.frame_count,
-                       [f"{i:06d}" for i in range(info.frame_count)], True)
+                       [f"{i:06d}" for i in range(info.frame_count)], True, mode=mode)
