@@ -25,10 +25,10 @@ class ActionWriter:
         if _is_slotted(self.action):
             self.slot = self.action.slots.new(id_type="OBJECT", name=obj.name)
             strip = self.action.layers.new("Layer").strips.new(type="KEYFRAME")
-            self._curves = strip.channelbag(self.slot, ensure=True).fcurves
+            bag = strip.channelbag(self.slot, ensure=True)
             anim.action = self.action
             anim.action_slot = self.slot
-            self._new = lambda path, index, group: self._curves.new(path, index=index, group_name=group)
+            self._new = lambda path, index, group: _channelbag_fcurve(bag, path, index, group)
         else:
             self.slot = None
             anim.action = self.action
@@ -51,6 +51,14 @@ class ActionWriter:
             fcurve.keyframe_points.foreach_set("co", co.astype(np.float32))
             fcurve.keyframe_points.foreach_set("interpolation", interp)
             fcurve.update()
+
+
+def _channelbag_fcurve(bag, data_path: str, index: int, group: str):
+    # 4.4/4.5's fcurves.new() has no group_name (5.0 added it): the group is set on the new curve.
+    fcurve = bag.fcurves.new(data_path, index=index)
+    if group:
+        fcurve.group = bag.groups.get(group) or bag.groups.new(group)
+    return fcurve
 
 
 def _is_slotted(action) -> bool:
