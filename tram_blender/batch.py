@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import traceback
 from pathlib import Path
@@ -163,5 +164,19 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if failures else 0
 
 
+def exit_process(code: int) -> None:
+    """Ends the process with the batch's exit code. Imported into Python (not the Blender binary), bpy 4.2
+    crashes (SIGSEGV) at interpreter exit after some of Blender's own operators (a glTF export does it), and
+    4.2 crashes and 4.5 hangs there while any add-on class is still registered. So in that case the output
+    is flushed, Blender's session temp folder removed as its own exit would, and the process ended at once."""
+    bpy = sys.modules.get("bpy")
+    if bpy is None or bpy.app.binary_path:
+        sys.exit(code)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    shutil.rmtree(bpy.app.tempdir, ignore_errors=True)
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())
