@@ -117,6 +117,14 @@ def test_feet_that_never_stop_fail_only_the_contact_check():
     assert _names(_break(sliding_feet)) == ["foot_contact"]
 
 
+def test_a_runner_is_not_judged_by_foot_contact():
+    def running(r):
+        j = r.people[0].joints_world
+        j[:, :, 0] += 2.5 * np.arange(N)[:, None] / FPS        # 3.8 m/s, feet never still
+    names = _names(_break(running))
+    assert "foot_contact" not in names and "root_speed" not in names
+
+
 def test_a_body_drawn_off_the_person_fails_the_reprojection_check():
     result = walking_result()
     box_h = np.ptp(keypoints_of(result)[0].uv[0, :, 1])

@@ -196,6 +196,7 @@ class Limits:
     hfov_deg: tuple = (35.0, 100.0)         # phone main lenses to action cameras; telephoto is said by the user
     contact_within_10cm: float = 0.8        # share of planted-foot frames with the sole within 10 cm of the floor
     contact_share: float = 0.2              # walking or standing people plant a foot this often
+    walking_speed_mps: float = 2.0          # above this median root speed a person runs (or flies): not judged
     root_jump_pct_width: float = 20.0       # more between consecutive frames is a switch or a broken camera
     reprojection_pct_box: float = 10.0      # the body drawn through the camera lands on the person
     registered: float = 0.8                 # frames with a measured camera pose, moving cameras
@@ -301,8 +302,9 @@ def judge(numbers: dict, limits: Limits = LIMITS) -> Verdict:
         check("person_height", who, p["height_m"], lo <= p["height_m"] <= hi, f"{lo:g}-{hi:g} m")
         v = p.get("root_speed_p95_mps")
         check("root_speed", who, v, v is None or v <= limits.root_speed_p95_mps, f"<= {limits.root_speed_p95_mps} m/s")
-        share = p.get("contact_share")
-        check("foot_contact", who, share, share is None or share >= limits.contact_share,
+        share, pace = p.get("contact_share"), p.get("root_speed_median_mps")
+        walking = pace is not None and pace <= limits.walking_speed_mps
+        check("foot_contact", who, share, share is None or not walking or share >= limits.contact_share,
               f">= {limits.contact_share:.0%} of frames")
         within = p.get("contact_within_10cm")
         check("feet_on_floor", who, within, within is None or within >= limits.contact_within_10cm,
