@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# One-command setup: makes .venv (Python 3.11) with the engine, bpy for the extension tests and dev tools.
+# One-command setup: makes .venv (Python 3.11) with the engine, bpy for the extension tests and dev tools,
+# and .venv-blender/{4.2,4.5} with the LTS bpy modules for the same tests.
 # Idempotent: re-running only installs what is missing.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -41,6 +42,31 @@ if ! "$VPY" -c 'import importlib.metadata as m, sys; sys.exit(m.version("mediapi
 fi
 "$VPY" -m pip install --quiet -r "$ROOT/scripts/requirements-mediapipe.txt"
 "$VPY" -m pip install --quiet --no-deps -e "$ROOT"
+
+# Blender 4.2 LTS and 4.5 LTS beside 5.0, for the tests (tests/blender/test_blender_versions.py): one venv per
+# series holding only the PyPI bpy; a .pth puts the engine venv's site-packages after its own, so its bpy
+# comes first and everything else, numpy<2 included, is the engine's. pip installs before the .pth exists,
+# so it never sees (or touches) the engine's bpy 5.0.1.
+for lts in 4.2:4.2.23 4.5:4.5.18; do
+  series="${lts%%:*}"; want="${lts#*:}"
+  env="$ROOT/.venv-blender/$series"
+  site="$env/lib/python3.11/site-packages"
+  if ! "$env/bin/python" -c "import importlib.metadata as m, sys; sys.exit(m.version('bpy') != '$want')" 2>/dev/null; then
+    rm -rf "$env"
+    "$PY" -m venv --without-pip "$env"
+    "$VPY" -m pip --python "$env/bin/python" install --quiet --no-deps "bpy==$want"
+  fi
+  echo "import site; site.addsitedir('$ROOT/.venv/lib/python3.11/site-packages')" > "$site/zz_tram_engine_venv.pth"
+  (cd "$env" && "$env/bin/python" - "$want" "$env" <<'PYEOF'
+import os, sys, bpy, numpy, tram_engine, tram_blender
+want, env = sys.argv[1], os.path.realpath(sys.argv[2])
+assert bpy.app.version_string.split()[0] == want and os.path.realpath(bpy.__file__).startswith(env), bpy.__file__
+assert int(numpy.__version__.split(".")[0]) < 2, numpy.__version__
+print(f"setup: ok  .venv-blender/{os.path.basename(env)}: bpy {bpy.app.version_string}  numpy {numpy.__version__}")
+PYEOF
+  )
+done
+
 "$VPY" - <<'PYEOF'
 import numpy, scipy, cv2, torch, bpy, pycolmap, mediapipe
 print(f"setup: ok  numpy {numpy.__version__}  scipy {scipy.__version__}  opencv {cv2.__version__}  "
