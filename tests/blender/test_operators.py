@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import bpy
-from helpers.blender_scene import scene_snapshot
+from helpers.blender_scene import editor_strips, scene_snapshot
 from helpers.synthetic import random_result, write_official_folder
 from tram_blender.jobs import EngineJob
 from tram_blender.ops.reconstruct import ReconstructSession, make_request
@@ -159,7 +159,7 @@ def _write_video(path: Path, frames=30, size=(160, 96), fps=25.0):
 def test_active_strip_source_honours_trim(clean_scene, tmp_path):
     video = _write_video(tmp_path / "walk.mp4")
     editor = clean_scene.sequence_editor_create()
-    strip = editor.strips.new_movie(name="walk", filepath=str(video), channel=1, frame_start=50)
+    strip = editor_strips(editor).new_movie(name="walk", filepath=str(video), channel=1, frame_start=50)
     strip.frame_offset_start = 5
     strip.frame_offset_end = 7
     editor.active_strip = strip
@@ -195,7 +195,7 @@ def test_reconstruct_human_with_the_real_engine(clean_scene, tmp_path, monkeypat
     monkeypatch.setenv("TRAM_ENGINE_PYTHON", sys.executable)
     monkeypatch.setenv("TRAM_CACHE_DIR", str(tmp_path / "cache"))
     editor = clean_scene.sequence_editor_create()
-    strip = editor.strips.new_movie(name="tennis", filepath=str(video), channel=1, frame_start=1)
+    strip = editor_strips(editor).new_movie(name="tennis", filepath=str(video), channel=1, frame_start=1)
     strip.frame_offset_start = 100   # the user trimmed the strip: frames 100..179 only
     strip.frame_offset_end = strip.frame_duration - 180
     editor.active_strip = strip

@@ -24,3 +24,8 @@ def pose_heads_world(obj, frames, names):
         mw = np.array(obj.matrix_world)
         out.append([(mw @ np.r_[np.array(obj.pose.bones[n].head), 1.0])[:3] for n in names])
     return np.array(out)
+
+
+def editor_strips(editor):
+    """The sequencer's top-level strips: `strips` from 4.4 on, `sequences` in 4.2/4.3 (gone in 5.0)."""
+    return editor.strips if hasattr(editor, "strips") else editor.sequences
