@@ -36,6 +36,26 @@ def test_bone_heads_match_world_joints_every_frame(clean_scene, rng):
     assert max_joint_error(clean_scene, result, built, 1) < 1e-4
 
 
+def test_keys_go_through_this_blenders_action_api(clean_scene, rng):
+    """4.4 and later: slotted actions (the only API in 5.0); 4.2/4.3: legacy Action.fcurves. Each way, the
+    keys put every bone head on the result file's joints and sit in a group named after their bone."""
+    result = random_result(rng, num_frames=12, num_people=1)
+    built = build_take(bpy.context, result, BuildOptions(frame_offset=1))
+    arm = built.armatures[0]
+    action = arm.animation_data.action
+    curves = object_fcurves(arm)
+    assert len(curves) == 4 * len(SMPL_JOINT_NAMES) + 3
+    if bpy.app.version >= (4, 4):
+        assert action.is_action_layered and len(action.layers) == 1 and len(action.slots) == 1
+        assert arm.animation_data.action_slot == action.slots[0]
+    else:
+        assert not hasattr(action, "slots") and len(action.fcurves) == len(curves)
+    for fc in curves:
+        assert fc.group is not None and fc.data_path.startswith(f'pose.bones["{fc.group.name}"].'), fc.data_path
+        assert len(fc.keyframe_points) == len(result.people[0].frames)
+    assert max_joint_error(clean_scene, result, built, 1) < 1e-4
+
+
 def test_frame_offset_follows_the_strip(clean_scene, rng):
     result = random_result(rng, num_frames=10, num_people=1)
     built = build_take(bpy.context, result, BuildOptions(frame_offset=101))
