@@ -5,7 +5,9 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
 
+import bpy
 from helpers.synthetic import random_result, write_official_folder
 from tram_blender.ops.check_engine import check_engine
 from tram_engine.contract import save_result
@@ -46,16 +48,30 @@ def test_batch_refuses_ambiguous_output_before_working(tmp_path, rng):
     assert not (tmp_path / "one.blend").exists()
 
 
-def test_batch_script_runs_as_blender_does(tmp_path, rng):
-    """`blender -b --python tram_blender/batch.py -- ...`: a plain script path, args after '--'."""
-    a = save_result(random_result(rng, num_frames=6, num_people=1), tmp_path / "a.npz")
+def _batch(form, args, tmp_path):
+    if form == "python -m":
+        return _run(["-m", "tram_blender.batch", *args])
+    # `blender -b --python <extension>/tram_blender/batch.py -- ARGS`: the bpy module has no such command line,
+    # so the script runs as Blender runs it: by path, as __main__, its arguments after '--', no PYTHONPATH.
     driver = ("import runpy, sys; sys.argv = ['blender', '-b', '--python', 'batch.py', '--', "
-              f"{str(a)!r}, '--out', {str(tmp_path / 'a.blend')!r}]; "
+              f"{', '.join(repr(a) for a in args)}]; "
               f"runpy.run_path({str(ROOT / 'tram_blender' / 'batch.py')!r}, run_name='__main__')")
-    out = _run(["-c", driver], env={"PYTHONPATH": "", "PATH": "/usr/bin:/bin",
+    return _run(["-c", driver], env={"PYTHONPATH": "", "PATH": "/usr/bin:/bin",
                                    "BLENDER_USER_RESOURCES": str(tmp_path / "bl")})
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert (tmp_path / "a.blend").stat().st_size > 10000
+
+
+@pytest.mark.parametrize("form", ["python -m", "blender --python"])
+def test_batch_exit_code_is_the_outcome(tmp_path, rng, form):
+    good = save_result(random_result(rng, num_frames=6, num_people=1), tmp_path / "a.npz")
+    # with a glTF export, after which the bpy 4.2 module crashes at interpreter exit
+    ok = _batch(form, [str(good), "--out", str(tmp_path / "a.blend"), "--gltf", str(tmp_path / "a.glb")], tmp_path)
+    assert ok.returncode == 0 and "1 succeeded, 0 failed" in ok.stdout, ok.stdout + ok.stderr
+    assert (tmp_path / "a.blend").stat().st_size > 10000 and (tmp_path / "a.glb").stat().st_size > 1000
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK\x03\x04 nope")
+    failed = _batch(form, [str(bad), "--out", str(tmp_path / "b.blend")], tmp_path)
+    assert failed.returncode == 1 and "0 succeeded, 1 failed" in failed.stdout, failed.stdout + failed.stderr
+    assert not (tmp_path / "b.blend").exists()
 
 
 def test_manifest_validates_and_zip_installs_into_blender(tmp_path):
@@ -75,12 +91,14 @@ def test_manifest_validates_and_zip_installs_into_blender(tmp_path):
         "assert hasattr(bpy.ops.tram, 'import_result') and bpy.ops.tram.import_result.poll()\n"
         "mod = sys.modules['bl_ext.user_default.tram_blender.tram_blender._engine']\n"
         "print('engine', mod.contract.__name__)\n"
+        "print('blender', bpy.app.version_string)\n"
         "print('torch loaded', 'torch' in sys.modules)\n"
     )
     out = _run(["-c", script], env={"BLENDER_USER_RESOURCES": str(tmp_path / "bl"), "PATH": "/usr/bin:/bin"})
     assert out.returncode == 0, out.stdout + out.stderr
     assert "engine bl_ext.user_default.tram_blender.tram_engine.contract" in out.stdout
     assert "torch loaded False" in out.stdout
+    assert f"blender {bpy.app.version_string}\n" in out.stdout    # 4.2 LTS, 4.5 LTS, 5.0: this process's bpy
 
 
 def test_check_engine_reports_the_real_engine():
@@ -92,7 +110,9 @@ def test_check_engine_reports_the_real_engine():
 
 
 def test_extension_never_imports_torch():
+    # unregistered before exit as Blender does: a class left registered crashes (4.2) or hangs (4.5) the bpy
+    # module at interpreter exit
     code = ("import sys; sys.modules['torch'] = None; import bpy, tram_blender; tram_blender.register(); "
-            "from tram_blender import batch; print('ok')")
+            "from tram_blender import batch; tram_blender.unregister(); print('ok')")
     out = _run(["-c", code])
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
