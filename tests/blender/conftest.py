@@ -1,6 +1,16 @@
+import os
+
 import pytest
 
 bpy = pytest.importorskip("bpy", reason="PyPI bpy 5.0.1 is needed for the Blender tests (scripts/setup.sh)")
+
+# Set by test_blender_versions.py in the pytest it runs under an LTS bpy (see pytest_unconfigure).
+EXIT_AFTER_SESSION = "TRAM_TESTS_EXIT_AFTER_SESSION"
+_exit_status = [0]
+
+
+def pytest_report_header(config):
+    return f"bpy {bpy.app.version_string} ({os.path.dirname(bpy.__file__)})"
 
 
 @pytest.fixture(scope="session")
@@ -17,3 +27,17 @@ def clean_scene(addon):
     # read_homefile keeps registered classes (read_factory_settings would drop add-ons).
     bpy.ops.wm.read_homefile(use_empty=True)
     return bpy.context.scene
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _exit_status[0] = int(exitstatus)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    # The bpy 4.2 module crashes at interpreter exit after a glTF export (4.5 hangs while a class is still
+    # registered), which would hide pytest's own exit status: end the process once the reports are written.
+    if os.environ.get(EXIT_AFTER_SESSION):
+        from tram_blender.batch import exit_process
+
+        exit_process(_exit_status[0])
