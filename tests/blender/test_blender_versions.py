@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import SHARED_DATA
+
 ROOT = Path(__file__).resolve().parents[2]
 LTS = {"4.2": "4.2.23", "4.5": "4.5.18"}   # series -> the bpy that scripts/setup.sh pins
 # tells tests/blender/conftest.py to end the child as soon as its reports are written
@@ -57,6 +59,6 @@ def test_blender_tests_pass_under_lts(series, tmp_path):
     passed = [t for t, (outcome, _) in results.items() if outcome == "passed"]
     skipped = {t: m for t, (outcome, m) in results.items() if outcome == "skipped"}
     assert counts.get("passed") == len(passed) > 50 and not counts.get("failed") and not counts.get("errors")
-    # only the skips the in-process run has too: third-party data absent from this machine
-    assert all("shared data not available" in m for m in skipped.values()), skipped
+    # with the third-party data here every test runs, as it does in this process; without, those needing it skip
+    assert not skipped or not SHARED_DATA.exists(), skipped
     assert run.returncode == 0, output[-3000:]
