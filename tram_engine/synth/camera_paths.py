@@ -144,7 +144,7 @@ def camera_track(preset: str, roots: np.ndarray, stature: float, K: np.ndarray, 
         eye = base + 0.03 * band_noise(rng, n, fps, 3, 0.1, 0.6)
         aim = np.column_stack([smooth(root[:, :2], 0.3 * fps), np.full(n, aim_z)])
         return _shake(rng, look_at(eye, aim), n, fps, 0.3), eye
-    if preset == "static":
+    if preset in ("static", "crossing"):
         d = max(dist, (0.5 * extent + 1.0) * K[0, 0] / (0.5 * width))
         eye = np.append(mid + d * normal, rng.uniform(1.4, 1.7))
         R = look_at(eye, np.append(mid, aim_z))

@@ -19,6 +19,11 @@ from . import body, camera_paths, environment, motion
 from .settings import SynthSettings
 
 PERSON_SPACING_M = 2.5
+# "crossing": person 0 and 1 walk towards each other on lines this far apart (one passes in front of
+# the other, seen by the static camera looking across person 0's path), the others cut across at
+# these angles to person 0's path, all crossing the middle around mid-take.
+CROSSING_LANE_M = 1.0
+CROSSING_ANGLES = (0.0, np.pi, np.radians(65.0), np.radians(-115.0))
 
 
 @dataclass
@@ -66,6 +71,8 @@ def build_plan(settings: SynthSettings, motion_path: str | Path) -> ScenePlan:
         start = (k * PERSON_SPACING_M * np.array([-np.sin(yaw0), np.cos(yaw0)])
                  + (rng_people.uniform(-0.5, 0.5, 2) if k else 0.0))
         R, t = motion.person_motion(clip, s.frames, s.fps, height, rng_people, yaw, start)
+        if s.preset == "crossing":
+            R, t = _crossing_path(R, t, yaw0, k)
         rest = template_rest_joints(height)
         parts = body.body_parts(rest, height, rng_print)
         joints, G = forward_kinematics(rest, R, t)
@@ -83,6 +90,20 @@ def build_plan(settings: SynthSettings, motion_path: str | Path) -> ScenePlan:
     azimuth, elevation = rng_look.uniform(0, 2 * np.pi), rng_look.uniform(0.6, 1.1)
     shadow = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
     return ScenePlan(s, K, cam_R, cam_T, people, env, keyframes, float(rng_look.uniform(-np.pi, np.pi)), shadow)
+
+
+def _crossing_path(R: np.ndarray, t: np.ndarray, yaw0: float, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Turn person k's walk to CROSSING_ANGLES[k] from yaw0 and centre it so the mid-take position is
+    on a lane through the origin (the pair of opposite walkers one lane apart)."""
+    travel = t[-1, :2] - t[0, :2]
+    yaw = yaw0 + CROSSING_ANGLES[k % len(CROSSING_ANGLES)] - np.arctan2(travel[1], travel[0])
+    turn = motion.yaw_matrices(yaw)
+    R = R.copy()
+    R[:, 0] = turn @ R[:, 0]
+    t = t @ turn.T
+    lane = CROSSING_LANE_M * (k == 1) * np.array([-np.sin(yaw0), np.cos(yaw0)])
+    t[:, :2] += lane - t[len(t) // 2, :2]
+    return R, t
 
 
 def ground_truth_arrays(plan: ScenePlan, masks: np.ndarray, depth: np.ndarray) -> dict:
