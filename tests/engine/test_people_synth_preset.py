@@ -1,0 +1,28 @@
+"""The crossing preset: people whose paths cross in front of a static camera, one passing in front."""
+
+import numpy as np
+
+from tram_engine.synth.motion import motion_file
+from tram_engine.synth.plan import build_plan
+from tram_engine.synth.settings import SynthSettings
+
+
+def test_crossing_preset_people_cross_and_one_passes_in_front():
+    s = SynthSettings(seed=0, preset="crossing", num_people=3)
+    assert s.frames == 120
+    plan = build_plan(s, motion_file(s.motion))
+    assert np.ptp(plan.cam_T, axis=0).max() == 0                     # a static camera
+    uvz = []
+    for person in plan.people:
+        X = np.einsum("fji,fkj->fki", plan.cam_R, person.joints - plan.cam_T[:, None])   # world -> camera
+        uv = np.einsum("ij,fkj->fki", plan.K, X / X[..., 2:])[..., :2]
+        inside = (uv[..., 0] >= 0) & (uv[..., 0] < s.width) & (uv[..., 1] >= 0) & (uv[..., 1] < s.height)
+        assert inside.mean() > 0.9
+        uvz.append((uv[:, 0, 0], X[:, 0, 2]))
+    (u0, z0), (u1, z1), (u2, _) = uvz
+    # Persons 0 and 1 swap sides in the picture (they cross) on lanes about a metre apart in depth.
+    assert np.sign(u0[0] - u1[0]) != np.sign(u0[-1] - u1[-1])
+    assert 0.6 < abs(np.median(z0 - z1)) < 1.4
+    # Person 2 cuts across: in the middle of the picture while the others cross.
+    mid = s.frames // 2
+    assert abs(u2[mid] - s.width / 2) < 0.25 * s.width
