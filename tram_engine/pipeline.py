@@ -213,7 +213,8 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         scale_info.update({"source": camera.scale_source, "scale": camera.scale,
                            **{k: camera.stats[k] for k in ("depth_model", "depth_size", "keyframe_scales")
                               if k in camera.stats}})
-    elif not camera.static:
+    elif not camera.static and not camera.stats.get("motion_class", "").startswith("rotation"):
+        # a camera that only turns has no path to scale
         joints_cam = body.joints_cam()
         estimate, diag = scale_from_people(R[rows], C[rows], joints_cam, camera.gravity_aligned)
         scale_info.update(diag)

@@ -52,14 +52,14 @@ def test_a_panning_camera_is_rotation_dominant_and_its_rotations_and_focal_come_
 def test_a_translating_camera_with_depth_is_general_motion(texture):
     frames = []
     for k in range(30):
-        t = np.array([0.03 * k, 0, 0])
+        t = np.array([0.01 * k, 0, 0])
         image = np.zeros((H, W), np.uint8)
         for depth, rows in ((30.0, slice(0, H)), (2.0, slice(H // 2, H))):
             plane = K @ (np.eye(3) - np.outer(t, [0, 0, 1.0 / depth])) @ np.linalg.inv(K_BASE)
             image[rows] = cv2.warpPerspective(texture, plane, (W, H))[rows]
         frames.append(image)
     motion = analyse(frames, None, list(range(0, 30, 5)))
-    assert motion.label == "general" and motion.median_parallax_px > 5
+    assert motion.label == "general" and motion.parallax_ratio > 0.2
 
 
 def test_a_zoom_is_measured(texture):

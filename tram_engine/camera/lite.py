@@ -28,6 +28,7 @@ from ..geometry import matrix_to_quat, quat_to_matrix
 from ..progress import NullReporter
 from .base import CameraEstimate
 from .keyframes import select_keyframes
+from .rotation import ZOOM_FACTOR, analyse, chain_rotations, focal_from_homographies
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +50,7 @@ class LiteOptions:
     search_focal: bool | None = None     # None: search when no focal length is given
     search_keyframes: int | None = SEARCH_KEYFRAMES   # the focal search maps at most this many keyframes (None: all)
     search_all_starts: bool = False      # try every focal start even after a good one
+    rotation: bool = True                # solve a rotation-dominant camera (no parallax) as rotation only
     mapper: str = "global"               # "global": GLOMAP, then incremental if that map looks wrong;
                                          # "incremental": COLMAP's incremental mapper alone
     threads: int = 1                     # COLMAP threads; more vary the result from run to run (image ids by
@@ -91,6 +93,14 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             reporter.progress("camera", n, n, "static camera")
             return est
         kf = selection.keyframes
+        motion = analyse(grays, small_masks, kf) if options.rotation else None
+        if motion is not None and motion.label == "rotation":
+            est = _rotation_estimate(grays, small_masks, K0 * scale, search, focal_source, motion, reporter)
+            est.intrinsics = est.intrinsics / scale
+            est.start, est.image_size = start, (W0, H0)
+            est.stats.update(seconds_total=time.perf_counter() - t0, process_scale=scale,
+                             focal_px=float(est.intrinsics[0]))
+            return est
         if search:
             kf = densify_keyframes(kf, MIN_SEARCH_KEYFRAMES)
         reporter.progress("camera", 0, n, f"{len(kf)} keyframes")
@@ -158,6 +168,8 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         if invalid:
             est.warnings.append(f"{invalid} of {n} frames could not be registered and hold interpolated poses")
         est.stats = {
+            "motion_class": "general",
+            "parallax_px": None if motion is None else motion.median_parallax_px,
             "frames": n, "keyframes": len(kf), "registered_keyframes": len(kf_obs), "points": len(points),
             "reprojection_px": float(rec.compute_mean_reprojection_error()), "mapper": mapper, "maps": maps,
             "seconds_prepare_select": t_select - t0, "seconds_map": t_map - t_select,
@@ -237,9 +249,11 @@ class _KeyframeMap:
             self.db.unlink()
         pycolmap.set_random_seed(options.seed)
         reader = pycolmap.ImageReaderOptions()
-        fx, fy, cx, cy = _to_colmap(K_small)
-        reader.camera_model = "PINHOLE"
-        reader.camera_params = f"{fx},{fy},{cx},{cy}"
+        # Square pixels unless the user's intrinsics say otherwise: a free fy let bundle adjustment
+        # return fx/fy = 928/2141 on real footage.
+        self.square = abs(K_small[0] - K_small[1]) < 1e-9 * K_small[0]
+        reader.camera_model = "SIMPLE_PINHOLE" if self.square else "PINHOLE"
+        reader.camera_params = ",".join(str(v) for v in _to_colmap(K_small, self.square))
         if masks is not None:
             reader.mask_path = str(mask_dir)
         ext = pycolmap.FeatureExtractionOptions()
@@ -267,7 +281,7 @@ class _KeyframeMap:
         db = pycolmap.Database.open(str(self.db))
         try:
             camera = db.read_all_cameras()[0]
-            camera.params = _to_colmap(K_small)
+            camera.params = _to_colmap(K_small, self.square)
             db.update_camera(camera)
         finally:
             db.close()
@@ -484,9 +498,10 @@ def _link_or_copy(src: Path, dst: Path) -> None:
 COLMAP_PIXEL_OFFSET = 0.5
 
 
-def _to_colmap(K) -> list:
+def _to_colmap(K, square: bool) -> list:
     fx, fy, cx, cy = (float(v) for v in K)
-    return [fx, fy, cx + COLMAP_PIXEL_OFFSET, cy + COLMAP_PIXEL_OFFSET]
+    centre = [cx + COLMAP_PIXEL_OFFSET, cy + COLMAP_PIXEL_OFFSET]
+    return [fx, *centre] if square else [fx, fy, *centre]
 
 
 def _pinhole_params(camera):
@@ -604,6 +619,43 @@ def _segments(anchors, n):
     for a, b in zip(anchors, anchors[1:] + [n]):
         segs.append((a, b, +1))
     return segs
+
+
+def _rotation_estimate(grays, masks, K_small, search: bool, focal_source: str, motion, reporter) -> CameraEstimate:
+    """A camera that turns in place: rotations from the homographies, the centre held at the origin,
+    the focal from the same homographies when it is not given (processing pixels)."""
+    n = len(grays)
+    h, w = grays[0].shape
+    warnings = []
+    if search:
+        f = focal_from_homographies([p.H for p in motion.pairs], (w, h))
+        if f is None:
+            warnings.append("the camera turns too little to measure its focal length: TRAM's default "
+                            f"(max(W, H), a {np.degrees(2 * np.arctan(0.5 * w / K_small[0])):.0f} deg field of view) "
+                            "is used; give --focal if you know it")
+            focal_source = "default"
+        else:
+            K_small = np.array([f, f, w / 2.0, h / 2.0])
+            focal_source = "estimated:rotation"
+    K = np.array([[K_small[0], 0, K_small[2]], [0, K_small[1], K_small[3]], [0, 0, 1.0]])
+    fixed, zoomed, zoom, measured = chain_rotations(grays, masks, K, reporter)
+    zoom_ratio = float(zoom.max() / zoom.min())
+    zooming = zoom_ratio > ZOOM_FACTOR
+    if zooming:
+        warnings.append(f"the focal length changes over the clip (a zoom, {zoom_ratio:.2f}x from shortest to longest): "
+                        "the rotations follow it, the result keeps the first frame's focal")
+    warnings.append("the camera mostly rotates (no parallax in the background): solved as a rotation about a "
+                    "fixed centre")
+    invalid = int(np.count_nonzero(~measured))
+    if invalid:
+        warnings.append(f"{invalid} of {n} frames could not be registered and hold the previous frame's rotation")
+    est = CameraEstimate(R=zoomed if zooming else fixed, t=np.zeros((n, 3)), intrinsics=np.asarray(K_small, float),
+                         valid=measured, focal_source=focal_source, keyframes=[0], warnings=warnings)
+    est.stats = {"motion_class": "rotation+zoom" if zooming else "rotation", "frames": n,
+                 "rotation_share": motion.rotation_share, "parallax_px": motion.median_parallax_px,
+                 "zoom_ratio": zoom_ratio, "focal_ratio_per_frame": zoom.tolist() if zooming else None}
+    reporter.progress("camera", n, n, "rotation")
+    return est
 
 
 def _static_estimate(n, K, focal_source, start) -> CameraEstimate:

@@ -3,8 +3,8 @@
 A rotating camera sees every point through one homography per frame pair, H = K R K^-1, whatever
 its depth, so SfM finds no parallax and invents a translation from noise (a panning camera came
 out flying at 6-150 m/s). The test: fit a homography to the background tracks between keyframes;
-when points deviate from it by less than a pixel or two (no parallax) while the image moved, and
-K^-1 H K is a rotation for a plausible focal, the camera is rotation-dominant. Then the rotations
+when the points' distance from it is a small share of how far they moved (no parallax), the
+camera is rotation-dominant. Then the rotations
 come from the homographies with the centre held, the focal from the same homographies (the one that
 makes every K^-1 H K a rotation), and a zoom shows as a scale K2 K1^-1 that no rotation explains.
 """
@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-PARALLAX_PX = 1.0             # off-homography residual of a rotation at 640 px (tracking noise)
-MIN_MOTION_PX = 3.0           # a pair whose tracks moved less says nothing about parallax
-ROTATION_SHARE = 0.8          # of the informative pairs, for the whole clip to be rotation-dominant
+PARALLAX_RATIO = 0.05         # off-homography residual over track motion: translation keeps it, rotation shrinks it
+SPAN = 2                      # pairs two keyframes apart: twice the baseline, so rotation and translation separate
+MIN_MOTION_PX = 3.0           # a pair whose tracks moved less (at 640 px) says nothing about parallax
 ZOOM_FACTOR = 1.08            # a focal change larger than this over the clip is a zoom
 FOV_RANGE_DEG = (20.0, 120.0)  # where the focal search looks (horizontal)
 MIN_TRACKS = 20
@@ -41,6 +41,7 @@ class MotionAnalysis:
     pairs: list = field(default_factory=list)
     rotation_share: float = 0.0
     median_parallax_px: float = 0.0
+    parallax_ratio: float = 0.0       # median over informative pairs of parallax / motion
 
 
 def _track(a: np.ndarray, b: np.ndarray, mask_a: np.ndarray | None):
@@ -70,22 +71,24 @@ def pair_motion(a: np.ndarray, b: np.ndarray, mask_a=None, ia: int = 0, ib: int 
                       float(np.percentile(residual, PERCENTILE)), int(inl.sum()))
 
 
-def analyse(grays, masks, keyframes, parallax_px: float = PARALLAX_PX) -> MotionAnalysis:
-    """Pairs of consecutive keyframes; the clip is rotation-dominant when most informative pairs
-    show no parallax (thresholds in processing pixels, scaled to the width from 640)."""
+def analyse(grays, masks, keyframes, ratio: float = PARALLAX_RATIO, span: int = SPAN) -> MotionAnalysis:
+    """Pairs of keyframes `span` apart; the clip is rotation-dominant when the median informative
+    pair's parallax is a small share of its motion. A handheld camera held in place counts: its few
+    centimetres of travel are no parallax SfM could use."""
     width_scale = grays[0].shape[1] / 640.0
     pairs = []
-    for a, b in zip(keyframes, keyframes[1:]):
+    span = min(span, max(1, len(keyframes) - 1))
+    for a, b in zip(keyframes, keyframes[span:]):
         pm = pair_motion(grays[a], grays[b], None if masks is None else masks[a], a, b)
         if pm is not None:
             pairs.append(pm)
     informative = [p for p in pairs if p.motion_px >= MIN_MOTION_PX * width_scale]
     if not informative:
         return MotionAnalysis("general", pairs)
-    flat = [p.parallax_px <= parallax_px * width_scale for p in informative]
-    share = float(np.mean(flat))
-    label = "rotation" if share >= ROTATION_SHARE else "general"
-    return MotionAnalysis(label, pairs, share, float(np.median([p.parallax_px for p in informative])))
+    ratios = np.array([p.parallax_px / p.motion_px for p in informative])
+    median_ratio = float(np.median(ratios))
+    return MotionAnalysis("rotation" if median_ratio <= ratio else "general", pairs, float(np.mean(ratios <= ratio)),
+                          float(np.median([p.parallax_px for p in informative])), median_ratio)
 
 
 def _K(f: float, size) -> np.ndarray:
@@ -114,7 +117,7 @@ def focal_from_homographies(Hs, size, fov_range=FOV_RANGE_DEG) -> float | None:
     """The focal (pixels, fx = fy) that makes every K^-1 H K most nearly a rotation, searched over the
     horizontal field of view range; None when the rotations are too small to tell."""
     w = size[0]
-    Hs = [H for H in Hs if rotation_angle(H, _K(w, size)) > np.radians(1.0)]
+    Hs = [H for H in Hs if rotation_angle(H, _K(w, size)) > np.radians(0.5)]
     if len(Hs) < 2:
         return None
     lo, hi = (0.5 * w / np.tan(np.radians(d) / 2) for d in (fov_range[1], fov_range[0]))

@@ -34,7 +34,6 @@ from .settings import repo_root
 
 CLIPS = {"amass-hbp": ("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")}
 TEMPLATE_HEIGHT = 1.70   # stature of template_rest_joints(); AMASS translations are scaled by height / this
-GAIT_VERSION = 1         # bump when tram_engine/synth/gait.py changes the walk
 MIN_LOOP_S = 2.0
 FADE_S = 0.4
 
@@ -58,7 +57,10 @@ def motion_file(motion: str) -> Path:
         from .gait import write_walk
         from .generate import default_cache_dir
 
-        path = default_cache_dir() / "motions" / f"procedural-walk-{GAIT_VERSION}.npz"
+        from .settings import renderer_version
+
+        # named by the scene code's digest (gait.py in it): a changed walk is written anew
+        path = default_cache_dir() / "motions" / f"procedural-walk-{renderer_version()[-12:]}.npz"
         return path if path.is_file() else write_walk(path)
     path = shared_data_dir().joinpath(*CLIPS[motion]) if motion in CLIPS else Path(motion)
     if not path.is_file():
