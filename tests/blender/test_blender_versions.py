@@ -36,7 +36,8 @@ def summary_counts(output: str) -> dict[str, int]:
     """pytest's closing line ('== 80 passed, 2 skipped in 61.2s ==') as {'passed': 80, 'skipped': 2}."""
     lines = [line for line in output.splitlines() if re.search(r"\d+ (passed|failed|error)", line)]
     assert lines, f"no pytest summary line in:\n{output[-3000:]}"
-    return {word: int(n) for n, word in re.findall(r"(\d+) (passed|failed|errors?|skipped|deselected)", lines[-1])}
+    found = re.findall(r"(\d+) (passed|failed|errors?|skipped|deselected)", lines[-1])
+    return {"errors" if word.startswith("error") else word: int(n) for n, word in found}
 
 
 @pytest.mark.parametrize("series", sorted(LTS))
@@ -49,7 +50,7 @@ def test_blender_tests_pass_under_lts(series, tmp_path):
     run = subprocess.run(
         [str(python), "-m", "pytest", "tests/blender", "-p", "no:cacheprovider", f"--junitxml={junit}",
          f"--ignore={Path(__file__).relative_to(ROOT)}"],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=3600)   # only stops a hang
     output = run.stdout + run.stderr
     assert f"bpy {LTS[series]}" in output, output[-3000:]           # the header names the bpy that ran
     counts = summary_counts(output)
