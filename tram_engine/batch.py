@@ -116,7 +116,7 @@ def expand_inputs(inputs, known: dict[str, str] | None = None) -> list[Clip]:
     taken = set(known.values())
     new = [p for p in paths if str(p) not in names]
     stems = Counter(p.stem for p in new)
-    by_parent = Counter(f"{p.stem}-{p.parent.name}" for p in new if stems[p.stem] > 1)
+    by_parent = Counter(f"{p.stem}-{p.parent.name}" for p in new)
     for p in new:
         candidates = [p.stem] if stems[p.stem] == 1 else []
         if by_parent[f"{p.stem}-{p.parent.name}"] == 1:
