@@ -45,3 +45,30 @@ def test_every_body_lands_in_one_world_on_one_floor():
     for person in result.people:
         lowest = person.joints_world[:, [7, 8, 10, 11], 2].min(axis=1)
         assert abs(np.median(lowest)) < 0.05
+
+
+def test_reconstruct_boxing_keeps_every_person_or_the_most_prominent(tmp_path):
+    """A real 87-frame clip with two boxers tracked: all of them by default, one with --max-people 1
+    (with a warning), and the second run reuses the people and camera stages."""
+    from conftest import shared_data
+    from tram_engine.contract import load_result
+    from tram_engine.people import load_people
+    from tram_engine.pipeline import ReconstructOptions, reconstruct
+
+    video = shared_data("videos_people_more", "slahmr_davis_boxing-fisheye_inputcrop.mp4")
+    cache = tmp_path / "cache"
+    result = reconstruct(video, tmp_path / "all.npz", ReconstructOptions(cache_dir=str(cache)))
+    people = load_people(next(cache.glob("people-*/people.npz")))
+    assert len(people.tracks) >= 2
+    assert [p.name for p in result.people] == [f"person_{t.track_id}" for t in people.tracks]
+    assert load_result(tmp_path / "all.npz").people[1].name == result.people[1].name
+    # people[0] is the most prominent; every reconstructed track's frames are its detected frames
+    for person, track in zip(result.people, people.tracks):
+        np.testing.assert_array_equal(person.frames, track.start + np.flatnonzero(track.detected))
+    stages = {p.name for p in cache.iterdir()}
+    one = reconstruct(video, tmp_path / "one.npz", ReconstructOptions(cache_dir=str(cache), max_people=1))
+    assert [p.name for p in one.people] == [result.people[0].name]
+    left = len(people.tracks) - 1
+    assert any(f"{left} {'was' if left == 1 else 'were'} left out" in w for w in one.warnings)
+    added = {p.name for p in cache.iterdir()} - stages
+    assert len(added) == 1 and added.pop().startswith("body")      # people and camera stages reused

@@ -2,7 +2,7 @@
 take), per frame, with frames without a detection marked (never invented).
 
 people.npz layout (save_people / load_people): `meta` (JSON bytes: start, num_frames, image_size,
-mask_dir, stats, warnings, and per track its track_id and mask_dir) and per track k (most
+mask_dir, stats, and per track its track_id, start and mask_dir) and per track k (most
 prominent first) `t<k>_detected` (F,), `t<k>_landmarks` (F,33,3), `t<k>_world_landmarks`
 (F,33,3), `t<k>_boxes` (F,4), `t<k>_mask_label` (F,). Frame i of a track is video frame start + i.
 """
@@ -82,7 +82,6 @@ class People:
     image_size: tuple
     mask_dir: str = ""           # union of every person's mask, dilated: <index>.png, 255 = person
     stats: dict = field(default_factory=dict)
-    warnings: list = field(default_factory=list)
 
     def mask(self, frame: int) -> np.ndarray | None:
         return _read_mask(self.mask_dir, frame)
@@ -99,7 +98,7 @@ class People:
 
 def save_people(people: People, path: str | Path) -> None:
     meta = {"start": people.start, "num_frames": people.num_frames, "image_size": list(people.image_size),
-            "mask_dir": people.mask_dir, "stats": people.stats, "warnings": people.warnings,
+            "mask_dir": people.mask_dir, "stats": people.stats,
             "tracks": [{"track_id": t.track_id, "mask_dir": t.mask_dir, "start": t.start} for t in people.tracks]}
     arrays = {f"t{k}_{name}": value for k, t in enumerate(people.tracks) for name, value in t.arrays().items()}
     np.savez(path, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
@@ -123,4 +122,4 @@ def load_people(path: str | Path) -> People:
                                       z[f"t{k}_landmarks"], z[f"t{k}_world_landmarks"], z[f"t{k}_boxes"], size,
                                       info["mask_dir"], None if (label < 0).all() else label))
     return People(tracks, int(meta["start"]), int(meta["num_frames"]), size, meta["mask_dir"],
-                  stats=meta.get("stats", {}), warnings=meta.get("warnings", []))
+                  stats=meta.get("stats", {}))
