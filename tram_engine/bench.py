@@ -39,7 +39,7 @@ class Scene:
 SUITES = {
     "ci": [Scene("tiny-walk", "walk-along", 48, 320, 180), Scene("tiny-static", "static", 48, 320, 180)],
     "default": [Scene("walk-along", "walk-along", 240, 640, 360), Scene("orbit", "orbit", 240, 640, 360),
-                Scene("static", "static", 120, 640, 360)],
+                Scene("pan", "pan", 240, 640, 360), Scene("static", "static", 120, 640, 360)],
     # COLMAP's result varies from scene to scene: masked against unmasked over seeds, with a summary;
     # close-follow puts the person at about twice walk-along's share of the frame.
     "masking": [Scene(f"{preset}-s{seed}", preset, 240, 640, 360, seed)
@@ -147,7 +147,7 @@ def bench_camera(gt, baseline: bool, focal_search: bool = True) -> list[dict]:
         seconds = time.perf_counter() - t0
         row = {"stage": f"camera:{label}", "frames": len(frames), "seconds": seconds,
                "fps": len(frames) / seconds, "static": est.static, "mapper": est.stats.get("mapper"),
-               "registered": float(est.valid.mean()), **_step_times(est)}
+               "motion": est.stats.get("motion_class"), "registered": float(est.valid.mean()), **_step_times(est)}
         if not est.static:
             row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
             row["rre_deg"] = relative_rotation_error(est.R, gt.cam_R)["mean"]
@@ -314,7 +314,8 @@ def run_suite(suite: str, stages=("camera", "pipeline"), baseline: bool = False,
 
 COLUMNS = [("scene", "{}"), ("stage", "{}"), ("frames", "{}"), ("fps", "{:.1f}"), ("ate_m", "{:.4f}"),
            ("ate_s_m", "{:.4f}"), ("scale_error_pct", "{:.1f}"), ("rre_deg", "{:.3f}"), ("focal_error_pct", "{:.1f}"),
-           ("static", "{}"), ("detected", "{:.2f}"), ("w_mpjpe100_mm", "{:.0f}"), ("wa_mpjpe100_mm", "{:.0f}"),
+           ("static", "{}"), ("motion", "{}"), ("detected", "{:.2f}"), ("w_mpjpe100_mm", "{:.0f}"),
+           ("wa_mpjpe100_mm", "{:.0f}"),
            ("rte_pct", "{:.2f}"), ("jitter_km_s3", "{:.1f}"), ("foot_sliding_mm", "{:.1f}"),
            ("focal_maps", "{}"), ("mapper", "{}"), ("ate_baseline_m", "{:.4f}"), ("baseline_over_masked", "{:.1f}")]
 

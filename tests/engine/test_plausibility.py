@@ -9,7 +9,7 @@ import pytest
 from tram_engine.contract import CameraTrack, PersonTrack, Result, Source
 from tram_engine.conventions import project_points
 from tram_engine.metrics.plausibility import (
-    LIMITS, Keypoints2D, evaluate, format_verdict, measure, stature, windowed_speed,
+    LIMITS, Keypoints2D, evaluate, format_verdict, judge, measure, stature, windowed_speed,
 )
 from tram_engine.skeleton import template_rest_joints
 
@@ -43,10 +43,10 @@ def walking_result() -> Result:
         joints[:, toe] = foot + [0.14, 0, 0.02]
     R = np.repeat(np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])[None], N, 0)   # looking along +y, level
     C = np.stack([WALK_MPS * t, np.full(N, -3.0), np.full(N, 1.5)], 1)
-    I = np.repeat(np.eye(3)[None], N, 0)
+    eye = np.repeat(np.eye(3)[None], N, 0)
     person = PersonTrack(
-        track_id=0, frames=np.arange(N), global_orient_world=I.copy(), global_orient_cam=I.copy(),
-        body_pose=np.repeat(I[:, None], 23, 1), betas=np.zeros((N, 10)), transl_world=joints[:, 0].copy(),
+        track_id=0, frames=np.arange(N), global_orient_world=eye.copy(), global_orient_cam=eye.copy(),
+        body_pose=np.repeat(eye[:, None], 23, 1), betas=np.zeros((N, 10)), transl_world=joints[:, 0].copy(),
         transl_cam=np.zeros((N, 3)), joints_world=joints, joints_cam=np.zeros_like(joints),
         confidence=np.ones(N), contacts=np.zeros((N, 2), bool), rest_joints=rest, body_model="skeleton",
         name="person_0")
@@ -132,6 +132,15 @@ def test_a_body_drawn_off_the_person_fails_the_reprojection_check():
     assert _names(result, offset_px=0.05 * box_h) == []
 
 
+def test_a_portrait_phone_is_judged_along_its_long_side():
+    result = walking_result()
+    result.source.width, result.source.height = 1080, 1920
+    result.camera.intrinsics[:] = [1962.0, 1962.0, 540.0, 960.0]      # a phone held upright: 31 deg across
+    cam = measure(result)["camera"]
+    assert cam["hfov_deg"] < 35 and 50 < cam["fov_long_deg"] < 60
+    assert "field_of_view" not in judge(measure(result)).names()
+
+
 def test_a_user_focal_is_not_judged_by_the_field_of_view():
     result = _break(BREAKERS["field_of_view"])
     result.camera.focal_source = "user"
@@ -172,7 +181,7 @@ def test_windowed_speed_within_runs():
 
 def test_limits_are_the_documented_ones():
     assert LIMITS.height_m == (1.25, 1.9) and LIMITS.root_speed_p95_mps == 7.0
-    assert LIMITS.camera_speed_p95_mps == 4.0 and LIMITS.hfov_deg == (35.0, 100.0)
+    assert LIMITS.camera_speed_p95_mps == 4.0 and LIMITS.fov_long_deg == (35.0, 100.0)
     assert LIMITS.root_jump_pct_width == 20.0 and LIMITS.fx_over_fy_tolerance == 0.02
 
 

@@ -52,7 +52,8 @@ def _track(a: np.ndarray, b: np.ndarray, mask_a: np.ndarray | None):
         return None, None
     nxt, status, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, winSize=(21, 21), maxLevel=4)
     back, status_back, _ = cv2.calcOpticalFlowPyrLK(b, a, nxt, None, winSize=(21, 21), maxLevel=4)
-    ok = (status.ravel() == 1) & (status_back.ravel() == 1) & (np.linalg.norm((back - pts).reshape(-1, 2), axis=1) < 0.5)
+    round_trip = np.linalg.norm((back - pts).reshape(-1, 2), axis=1)
+    ok = (status.ravel() == 1) & (status_back.ravel() == 1) & (round_trip < 0.5)
     if ok.sum() < MIN_TRACKS:
         return None, None
     return pts.reshape(-1, 2)[ok], nxt.reshape(-1, 2)[ok]

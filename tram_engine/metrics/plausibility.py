@@ -152,6 +152,8 @@ def measure_camera(result) -> dict:
            "path_m": float(np.linalg.norm(np.diff(c.t, axis=0), axis=1).sum()) if len(c.t) > 1 else 0.0,
            "fx": fx, "fy": fy, "fx_over_fy": fx / fy if fy else float("inf"),
            "hfov_deg": float(np.degrees(2 * np.arctan(0.5 * s.width / fx))) if fx > 0 else None,
+           # the sensor's long side: a phone held upright films 31 deg across, 55 deg along
+           "fov_long_deg": float(np.degrees(2 * np.arctan(0.5 * max(s.width, s.height) / fx))) if fx > 0 else None,
            "height_m": float(np.median(c.t[:, 2])),
            "pitch_deg": float(np.degrees(np.median(np.arcsin(np.clip(forward[:, 2], -1, 1))))),
            "scale": float(c.scale), "scale_source": c.scale_source, "focal_source": c.focal_source}
@@ -193,7 +195,8 @@ class Limits:
     root_speed_p95_mps: float = 7.0         # faster than a sprinter's average
     camera_speed_p95_mps: float = 4.0       # a handheld camera carried by someone running
     fx_over_fy_tolerance: float = 0.02      # square pixels
-    hfov_deg: tuple = (35.0, 100.0)         # phone main lenses to action cameras; telephoto is said by the user
+    fov_long_deg: tuple = (35.0, 100.0)     # across the long side: phone main lenses to action cameras;
+                                            # telephoto is the user's to say (--focal)
     contact_within_10cm: float = 0.8        # share of planted-foot frames with the sole within 10 cm of the floor
     contact_share: float = 0.2              # walking or standing people plant a foot this often
     walking_speed_mps: float = 2.0          # above this median root speed a person runs (or flies): not judged
@@ -285,9 +288,9 @@ def judge(numbers: dict, limits: Limits = LIMITS) -> Verdict:
     ratio = cam["fx_over_fy"]
     check("square_pixels", "camera", ratio, abs(ratio - 1) <= limits.fx_over_fy_tolerance,
           f"within {limits.fx_over_fy_tolerance:.0%} of 1")
-    fov = cam.get("hfov_deg")
+    fov = cam.get("fov_long_deg")
     if cam.get("focal_source") != "user":     # a focal the user gave is theirs to know (telephoto)
-        lo, hi = limits.hfov_deg
+        lo, hi = limits.fov_long_deg
         check("field_of_view", "camera", fov, fov is None or lo <= fov <= hi, f"{lo:g}-{hi:g} deg")
     spread = cam.get("scale_spread")
     check("scale_agreement", "camera", spread, spread is None or spread <= limits.scale_spread,
