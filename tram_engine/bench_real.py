@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .metrics.plausibility import Keypoints2D, Verdict, evaluate
+from .metrics.plausibility import Verdict, evaluate
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -37,22 +37,13 @@ def find_clips(folder: str | Path) -> list[Path]:
 
 def people_keypoints(cache: Path) -> dict:
     """Track id -> Keypoints2D on SMPL joints, from the people stage's cached landmarks."""
-    from .body.lite import DIRECT
-    from .people import base
+    from .body.lite import smpl_keypoints
+    from .people import load_people
 
     files = sorted(cache.glob("people-*/people.npz"), key=lambda f: f.stat().st_mtime)   # the latest run's
     if not files:
         return {}
-    load_all = getattr(base, "load_people", None)
-    tracks = load_all(files[-1]) if load_all else [base.PeopleTrack.load(files[-1])]
-    joints = tuple(DIRECT)
-    columns = [DIRECT[j] for j in joints]
-    out = {}
-    for track in tracks:
-        det = np.flatnonzero(track.detected)
-        lm = track.landmarks[det][:, columns]
-        out[int(track.track_id)] = Keypoints2D(track.start + det, lm[..., :2], lm[..., 2], joints)
-    return out
+    return {int(track.track_id): smpl_keypoints(track) for track in load_people(files[-1]).tracks}
 
 
 class _StageClock:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .body.lite import BodyTrack, fit_body
+from .body.lite import BodyTrack, fit_body, smpl_keypoints
 from .camera.base import CameraEstimate
 from .camera.gravity import rotation_between
 from .contract import CameraTrack, Result, Source, save_result
@@ -193,9 +193,22 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     result = compose_world(camera, bodies, source, video, (start, end), options)
     result.warnings += selection_warnings
     result.extra["people"] = {"tracked": len(people.tracks), "reconstructed": track_ids, **people.stats}
+    _say_what_is_implausible(result, {t.track_id: smpl_keypoints(t) for t in tracks})
     save_result(result, result_path)
     reporter.progress("world", 1, 1, "done")
     return result
+
+
+def _say_what_is_implausible(result: Result, keypoints: dict) -> None:
+    """Every number the real-footage checks find implausible becomes a specific warning, unless a
+    warning already covers it; the verdict goes into the result's extra."""
+    from .metrics.plausibility import evaluate
+
+    _, verdict = evaluate(result, keypoints)
+    for finding in verdict.silent:
+        result.warnings.append(f"implausible {finding.check} ({finding.subject}): {finding.value:.3g}, "
+                               f"plausible {finding.bound}")
+    result.extra["checks"] = verdict.to_dict()
 
 
 def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, source, video: Path, frame_range,

@@ -195,3 +195,14 @@ def test_measure_copes_with_a_one_frame_person():
     result.people = [one]
     numbers = measure(result)
     assert numbers["people"][0]["frames"] == 1 and "root_speed_p95_mps" not in numbers["people"][0]
+
+
+def test_the_pipeline_turns_every_silent_failure_into_a_specific_warning():
+    from tram_engine.pipeline import _say_what_is_implausible
+
+    result = _break(BREAKERS["camera_height"])
+    _say_what_is_implausible(result, keypoints_of(result))
+    assert result.warnings == ["implausible camera_height (camera): 5, plausible 0.2-3 m"]
+    assert result.extra["checks"]["summary"] == "FAIL (silent: camera_height)"
+    verdict = evaluate(result, keypoints_of(result))[1]
+    assert verdict.names() == ["camera_height"] and not verdict.silent

@@ -132,3 +132,15 @@ def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
     t = smooth_positions(t, frames, TRANSLATION_SIGMA)
     confidence = np.clip(vis.mean(axis=1), 0, 1)
     return BodyTrack(people.track_id, frames, R, t, rest, confidence)
+
+
+def smpl_keypoints(track):
+    """The track's detected BlazePose landmarks on the SMPL joints they observe, for judging a fit's
+    reprojection (tram_engine.metrics.plausibility.Keypoints2D)."""
+    from ..metrics.plausibility import Keypoints2D
+
+    det = np.flatnonzero(track.detected)
+    joints = tuple(DIRECT)
+    lm = track.landmarks[det][:, [DIRECT[j] for j in joints]]
+    return Keypoints2D(track.start + det, lm[..., :2], lm[..., 2], joints)
+

@@ -264,7 +264,8 @@ class Verdict:
 
 
 def _warned(check: str, warnings: list) -> bool:
-    return any(phrase in text.lower() for text in warnings for phrase in CHECK_WARNINGS[check])
+    phrases = CHECK_WARNINGS[check] + (f"implausible {check}",)
+    return any(phrase in text.lower() for text in warnings for phrase in phrases)
 
 
 def judge(numbers: dict, limits: Limits = LIMITS) -> Verdict:

@@ -1,0 +1,56 @@
+"""`tram bench real` on one short real clip: the table row, the verdict, the picture."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from conftest import ROOT, shared_data
+from tram_engine.bench_real import find_clips
+
+
+def test_bench_real_on_one_short_clip(tmp_path):
+    clip = shared_data("videos_people", "mmpose_demo.mp4")
+    data = tmp_path / "clips"
+    data.mkdir()
+    (data / clip.name).symlink_to(clip)
+    (data / "notes.txt").write_text("not a clip")
+    pictures = tmp_path / "pictures"
+    cmd = [sys.executable, "-m", "tram_engine.cli", "bench", "real", "--data", str(data), "--pictures", str(pictures),
+           "--json"]
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    runs = json.loads(done.stdout)
+    assert [r["clip"] for r in runs] == ["mmpose_demo.mp4"] and not runs[0]["error"]
+    run = runs[0]
+    assert run["frames"] == 5
+    person = run["numbers"]["people"][0]
+    assert 1.25 < person["height_m"] < 1.9
+    assert person["reprojection_pct_box"] < 10            # the fitted body lands on the detected person
+    assert run["numbers"]["camera"]["hfov_deg"] > 0
+    assert run["verdict"]["summary"] == ("ok" if run["verdict"]["ok"] else run["verdict"]["summary"])
+    picture = cv2.imread(str(pictures / "mmpose_demo.png"))
+    assert picture is not None and picture.shape[1] > picture.shape[0]
+    # the person's skeleton is drawn in its colour (BGR 60,180,255) on the frames
+    assert np.all(np.abs(picture.astype(int) - [60, 180, 255]) < 8, axis=2).sum() > 50
+
+
+def test_find_clips_takes_videos_and_frame_folders(tmp_path):
+    (tmp_path / "a.mp4").write_bytes(b"")
+    (tmp_path / "b.MOV").write_bytes(b"")
+    (tmp_path / "c.txt").write_text("")
+    frames = tmp_path / "d_frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "000001.jpg"), np.zeros((8, 8, 3), np.uint8))
+    (tmp_path / "empty").mkdir()
+    assert [p.name for p in find_clips(tmp_path)] == ["a.mp4", "b.MOV", "d_frames"]
+
+
+def test_bench_real_without_data_says_so(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "tram_engine.cli", "bench", "real", "--data", str(tmp_path)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert done.returncode == 2 and "no videos or frame folders" in done.stderr
+    assert Path(tmp_path).is_dir()
