@@ -37,6 +37,9 @@ from .world.people_scale import scale_from_people
 BACKENDS = ("lite", "paper")
 
 
+MIN_CAMERA_HEIGHT_M = 0.2     # a floor from the feet closer than this to the camera is a degenerate fit
+
+
 class NoPersonError(ValueError):
     pass
 
@@ -248,11 +251,16 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         plane = floor_from_feet(np.concatenate([p.joints_world for p in people]))
         if plane is not None:
             tilt = rotation_between(plane[0], np.array([0.0, 0.0, 1.0]))
-            R = np.einsum("ij,fjk->fik", tilt, R)
-            C = C @ tilt.T
-            people = [_person_in_world(b, R, C, start) for b in bodies]
-            warnings = [w for w in warnings if "camera is assumed level" not in w]
-            warnings.append("gravity and floor taken from the people's feet (no floor in the scene)")
+            tilted = [_person_in_world(b, np.einsum("ij,fjk->fik", tilt, R), C @ tilt.T, start) for b in bodies]
+            height = float(np.median((C @ tilt.T)[:, 2])) - (floor_height_from_feet(tilted) or 0.0)
+            if height >= MIN_CAMERA_HEIGHT_M:
+                R, C, people = np.einsum("ij,fjk->fik", tilt, R), C @ tilt.T, tilted
+                warnings = [w for w in warnings if "camera is assumed level" not in w]
+                warnings.append("gravity and floor taken from the people's feet (no floor in the scene)")
+            else:
+                # Feet at one depth along similar rays fit a plane through the camera itself.
+                warnings.append(f"the people's feet fit a floor {height:.2f} m from the camera, which cannot be: "
+                                "the camera is assumed level")
         elif camera.static:
             warnings.append("the people did not move enough to find the floor's tilt: the camera is assumed level")
     fps = float(source.fps or 30.0)

@@ -1,0 +1,50 @@
+"""The floor from the people's feet is refused when it would pass through the camera."""
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from tram_engine.body.lite import BodyTrack
+from tram_engine.camera.base import CameraEstimate
+from tram_engine.pipeline import MIN_CAMERA_HEIGHT_M, ReconstructOptions, compose_world
+from tram_engine.skeleton import template_rest_joints
+
+LEVEL = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])     # OpenCV camera axes in the Z-up world
+
+
+def _walker(track_id, frames, x, below: float, rise: float, rest):
+    """Upright in the camera frame, walking away from 4 to 7 m, its soles on the plane
+    y = below + rise * z (OpenCV axes, y down): with below 0 the plane holds the camera."""
+    frames = np.asarray(frames)
+    M = len(frames)
+    R = np.tile(np.eye(3), (M, 24, 1, 1))
+    R[:, 0] = np.diag([1.0, -1.0, -1.0])
+    z = np.linspace(4.0, 7.0, M)
+    sole = min(rest[j, 1] - h for j, h in {7: 0.07, 8: 0.07, 10: 0.02, 11: 0.02}.items())
+    t = np.stack([np.full(M, x), below + rise * z + sole, z], 1)
+    return BodyTrack(track_id, frames, R, t, rest, np.ones(M))
+
+
+def _compose(below, rise):
+    F = 60
+    camera = CameraEstimate(R=np.tile(LEVEL, (F, 1, 1)), t=np.zeros((F, 3)), intrinsics=np.array([800, 800, 320, 180.0]),
+                            valid=np.ones(F, bool), static=True)
+    rest = template_rest_joints(1.75)
+    bodies = [_walker(1, range(F), -1.0, below, rise, rest), _walker(2, range(F), 1.0, below, rise, rest)]
+    source = SimpleNamespace(fps=30.0, width=640, height=360, frame_count=F)
+    return compose_world(camera, bodies, source, Path("hall.mp4"), (0, F), ReconstructOptions())
+
+
+def test_a_floor_through_the_camera_is_refused():
+    result = _compose(below=0.0, rise=0.15)     # a tilted plane through the camera
+    assert any("which cannot be: the camera is assumed level" in w for w in result.warnings)
+    np.testing.assert_allclose(result.camera.R, np.tile(LEVEL, (60, 1, 1)), atol=1e-12)
+
+
+def test_a_floor_below_the_camera_is_taken():
+    result = _compose(below=1.5, rise=0.15)     # the same tilt, 1.5 m below the camera
+    assert "gravity and floor taken from the people's feet (no floor in the scene)" in result.warnings
+    assert np.median(result.camera.t[:, 2]) == pytest.approx(1.5 / np.hypot(1, 0.15), abs=0.03)
+    assert np.median(result.camera.t[:, 2]) >= MIN_CAMERA_HEIGHT_M
