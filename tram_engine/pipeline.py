@@ -38,6 +38,8 @@ BACKENDS = ("lite", "paper")
 
 
 MIN_CAMERA_HEIGHT_M = 0.2     # a floor from the feet closer than this to the camera is a degenerate fit
+SPRINTER_MPS = 10.5           # a scale cue that makes the main person faster than this (p95) is impossible
+CAR_MPS = 30.0                # or that makes a filmed-by-hand camera faster than this
 
 
 class NoPersonError(ValueError):
@@ -231,18 +233,15 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
                               if k in camera.stats}})
     elif not camera.static and not camera.stats.get("motion_class", "").startswith("rotation"):
         # a camera that only turns has no path to scale
-        joints_cam = body.joints_cam()
-        estimate, diag = scale_from_people(R[rows], C[rows], joints_cam, camera.gravity_aligned)
+        scale, diag, cue_warnings = _people_scale(R[rows], C[rows], body, float(source.fps or 30.0),
+                                                  camera.gravity_aligned, options.height)
         scale_info.update(diag)
-        if estimate is None:
+        warnings += cue_warnings
+        if scale is None:
             warnings.append("the metric scale could not be found from the person: the camera path is up to scale")
         else:
-            C = C * estimate.scale
-            scale_info.update({"source": estimate.source, "scale": estimate.scale})
-            slide, floor = diag.get("sliding_scale"), diag.get("floor_scale")
-            if slide and floor and abs(np.log(slide / floor)) > np.log(1.3):
-                warnings.append(f"scale from the floor ({floor:.3g}) and from planted feet ({slide:.3g}) disagree "
-                                "by more than 30%")
+            C = C * scale
+            scale_info["scale"] = scale
     for b in bodies:
         warnings += [f"person_{b.track_id}: {w}" if len(bodies) > 1 else w for w in b.warnings]
     people = [_person_in_world(b, R, C, start) for b in bodies]
@@ -285,6 +284,43 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
     for person in result.people:
         smooth_root_and_plant(person, fps)
     return result
+
+
+def _people_scale(cam_R, cam_C, body: BodyTrack, fps: float, floor_known: bool, height: float | None):
+    """The scale from the main person's cues (floor contact, planted feet), each checked for the
+    motion it implies: a person faster than a sprinter or a camera faster than a car rejects it.
+    Returns (scale or None, diagnostics for the result's extra, warnings)."""
+    from .metrics.plausibility import windowed_speed
+
+    joints_cam = body.joints_cam()
+    _, diag = scale_from_people(cam_R, cam_C, joints_cam, floor_known)
+    cues = {name: diag[key] for name, key in (("floor", "floor_scale"), ("planted_feet", "sliding_scale"))
+            if diag.get(key)}
+    frames = np.arange(len(cam_C))
+    implied = {}
+    for name, s in cues.items():
+        root = np.einsum("mij,mj->mi", cam_R, joints_cam[:, 0]) + s * cam_C
+        camera_p95 = np.nanpercentile(windowed_speed(s * cam_C, frames, fps), 95) if len(frames) > 1 else 0.0
+        implied[name] = (float(np.nanpercentile(windowed_speed(root, body.frames, fps), 95)), float(camera_p95))
+    rejected = {n for n, (person, moving) in implied.items() if person > SPRINTER_MPS or moving > CAR_MPS}
+    kept = [n for n in ("floor", "planted_feet") if n in cues and n not in rejected]
+    out = {**diag, "cues": cues, "rejected_cues": sorted(rejected)}
+    warnings = [f"the {name.replace('_', ' ')} scale ({cues[name]:.3g}) is rejected: the person would run at "
+                f"{implied[name][0]:.1f} m/s and the camera move at {implied[name][1]:.1f} m/s"
+                for name in sorted(rejected)]
+    if not cues:
+        return None, out, warnings
+    used = kept[0] if kept else min(cues, key=lambda n: implied[n][0])
+    out.update(source="people:floor" if used == "floor" else "people:foot-sliding", used_cue=used)
+    if len(kept) == 2 and abs(np.log(cues["floor"] / cues["planted_feet"])) > np.log(1.3):
+        warnings.append(f"scale from the floor ({cues['floor']:.3g}) and from planted feet "
+                        f"({cues['planted_feet']:.3g}) disagree by more than 30%")
+    if not kept:
+        warnings.append("every scale cue implies impossible motion: the least impossible is used")
+    if height is None:
+        warnings.append("the metric scale assumes an adult's height (the body's size comes from the pose "
+                        "model): give --height for a child or an unusually tall person")
+    return cues[used], out, warnings
 
 
 def _person_in_world(body: BodyTrack, R: np.ndarray, C: np.ndarray, start: int):

@@ -48,3 +48,22 @@ def test_a_floor_below_the_camera_is_taken():
     assert "gravity and floor taken from the people's feet (no floor in the scene)" in result.warnings
     assert np.median(result.camera.t[:, 2]) == pytest.approx(1.5 / np.hypot(1, 0.15), abs=0.03)
     assert np.median(result.camera.t[:, 2]) >= MIN_CAMERA_HEIGHT_M
+
+
+def test_a_scale_cue_that_implies_impossible_motion_is_rejected():
+    """SfM's floor 1 cm below a camera that moves a unit per frame: the floor cue's scale would fly
+    the camera at thousands of m/s."""
+    from tram_engine.pipeline import _people_scale
+
+    F = 40
+    rest = template_rest_joints(1.75)
+    body = _walker(1, range(F), 0.0, 1.5, 0.0, rest)
+    cam_R = np.tile(LEVEL, (F, 1, 1))
+    cam_C = np.stack([np.arange(F, dtype=float), np.zeros(F), np.full(F, 0.01)], 1)
+    scale, diag, warnings = _people_scale(cam_R, cam_C, body, 30.0, floor_known=True, height=None)
+    assert diag["rejected_cues"] == ["floor"] and diag["cues"]["floor"] > 100
+    assert any(w.startswith("the floor scale") and "is rejected" in w for w in warnings)
+    assert any("assumes an adult's height" in w for w in warnings)
+    assert scale is not None and ("planted_feet" in diag["cues"] or "every scale cue" in " ".join(warnings))
+    _, _, given = _people_scale(cam_R, cam_C, body, 30.0, floor_known=True, height=1.75)
+    assert not any("adult's height" in w for w in given)

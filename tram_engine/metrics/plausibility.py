@@ -168,13 +168,15 @@ def measure_camera(result) -> dict:
 
 
 def scale_cues(result) -> dict:
-    """Every metric-scale cue the result recorded (name -> scale factor)."""
+    """Every metric-scale cue the result recorded and kept (name -> scale factor)."""
     info = result.extra.get("scale", {}) if isinstance(result.extra, dict) else {}
     cues = {name: float(info[key]) for name, key in (("floor", "floor_scale"), ("planted_feet", "sliding_scale"))
             if isinstance(info.get(key), (int, float)) and info[key] > 0}
     for name, value in (info.get("cues") or {}).items():
         if isinstance(value, (int, float)) and value > 0:
             cues[name] = float(value)
+    for name in info.get("rejected_cues") or ():      # rejected for the motion they imply: no vote
+        cues.pop(name, None)
     if str(result.camera.scale_source).startswith("depth:"):
         cues["depth"] = float(result.camera.scale)
     return cues
