@@ -33,8 +33,12 @@ done
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 work="$(mktemp -d "${TMPDIR:-/tmp}/tram-stress-XXXXXX")"
 busy_pids=()
+run_pid=""
 
 cleanup() {
+    if [ -n "$run_pid" ]; then
+        kill -TERM -- "-$run_pid" 2>/dev/null || true     # the run's own process group: pytest, renders
+    fi
     for pid in "${busy_pids[@]}"; do
         kill "$pid" 2>/dev/null || true
     done
@@ -44,7 +48,8 @@ cleanup() {
         rm -rf "$work"
     fi
 }
-trap cleanup EXIT INT TERM
+trap cleanup EXIT
+trap 'echo "stress_suite: stopped" >&2; exit 130' INT TERM
 
 clone() {
     local dest="$work/$1"
@@ -70,8 +75,7 @@ if [ "$load" = 1 ]; then
     echo "stress_suite: $(nproc) busy loops running (pids ${busy_pids[*]})"
 fi
 
-echo "stress_suite: $runs run(s) of .ci/run, commit $(git -C "$repo" rev-parse --short HEAD)" \
-     "${overlays[*]:+with ${overlays[*]} from the working tree}${patches[*]:+ patched by ${patches[*]}}, load=$load"
+echo "stress_suite: $runs run(s) of .ci/run, commit $(git -C "$repo" rev-parse --short HEAD)$(printf "%s" "${overlays[*]:+ with ${overlays[*]} from the working tree}${patches[*]:+ patched by ${patches[*]}}"), load=$load"
 clone_dir="$(clone clone0)"
 results=()
 failed=0
@@ -81,7 +85,11 @@ for i in $(seq "$runs"); do
     fi
     log="$work/run$i.log"
     start=$(date +%s)
-    if bash "$clone_dir/.ci/run" >"$log" 2>&1; then status=pass; else status=FAIL; failed=1; fi
+    # In its own process group and waited for, so that a stop ends it at once (see cleanup).
+    setsid bash "$clone_dir/.ci/run" >"$log" 2>&1 &
+    run_pid=$!
+    if wait "$run_pid"; then status=pass; else status=FAIL; failed=1; fi
+    run_pid=""
     seconds=$(( $(date +%s) - start ))
     summary="$(grep -E '^(=+ )?[0-9]+ (passed|failed)|[0-9]+ (passed|failed|error)' "$log" | tail -1 || true)"
     results+=("run $i: $status in ${seconds} s  ${summary}")
