@@ -37,13 +37,13 @@ def frames_at_640(path: Path, count: int) -> list[np.ndarray]:
 
 
 def single_person(frames) -> float:
-    """The previous stage: one pose solution track, a mask PNG per frame."""
+    """The previous stage: one pose solution track, a mask PNG per frame (set-up timed, as in multi)."""
     from tram_engine.people.bundle import import_mediapipe
 
     pose_module = import_mediapipe().solutions.pose
+    t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp, pose_module.Pose(static_image_mode=False, model_complexity=1,
                                                                 enable_segmentation=True) as pose:
-        t0 = time.perf_counter()
         for k, img in enumerate(frames):
             out = pose.process(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
             mask = np.zeros(img.shape[:2], np.uint8)

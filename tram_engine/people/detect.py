@@ -111,16 +111,22 @@ class MultiPoseDetector:
                                                    output_segmentation_masks=True)
             return vision.PoseLandmarker.create_from_options(options)
 
+        self._make = make
+        self._modes = vision.RunningMode
         self._full = make(vision.RunningMode.VIDEO, max_poses)
-        self._crop_single = make(vision.RunningMode.IMAGE, 1)
-        self._crop_multi = make(vision.RunningMode.IMAGE, 4)
+        self._crop_landmarkers: dict[int, object] = {}    # made on first use (about 0.5 s each)
         self._tiles = square_tiles(*self.work_size)
         self._count = 0
         self.passes = {"full": 0, "seeded": 0, "scan": 0}
 
     def close(self):
-        for landmarker in (self._full, self._crop_single, self._crop_multi):
+        for landmarker in (self._full, *self._crop_landmarkers.values()):
             landmarker.close()
+
+    def _crop_landmarker(self, poses: int):
+        if poses not in self._crop_landmarkers:
+            self._crop_landmarkers[poses] = self._make(self._modes.IMAGE, poses)
+        return self._crop_landmarkers[poses]
 
     def work_image(self, bgr: np.ndarray) -> np.ndarray:
         if self.scale < 1.0:
@@ -171,9 +177,9 @@ class MultiPoseDetector:
                 continue
             cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
             side = int(min(max(SEED_CROP_FACTOR * max(box[3] - box[1], box[2] - box[0]), MIN_CROP_PX), W, H))
-            dets += self._crop(rgb, int(cx - side / 2), int(cy - side / 2), side, self._crop_single, "seeded")
+            dets += self._crop(rgb, int(cx - side / 2), int(cy - side / 2), side, self._crop_landmarker(1), "seeded")
             seeded += 1
         if self.scan_every and (self._count - 1) % self.scan_every == 0:
             for x, y, side in self._tiles:
-                dets += self._crop(rgb, x, y, side, self._crop_multi, "scan")
+                dets += self._crop(rgb, x, y, side, self._crop_landmarker(4), "scan")
         return merge_duplicates(dets)
