@@ -58,19 +58,9 @@ def _cmd_import_tram(args) -> int:
     return 0
 
 
-def _parse_floats(text: str, count: int, what: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != count:
-        raise ValueError(f"{what} takes {count} comma-separated numbers, got {text!r}")
-    return values
-
-
 def _cmd_camera(args) -> int:
     from .camera import estimate_camera
-    from .camera.inputs import find, index_folder, read_depth, read_mask
+    from .camera.inputs import find, index_folder, load_masks, parse_intrinsics, read_depth
     from .metrics.trajectory import write_tum
     from .video import open_frames
 
@@ -79,16 +69,15 @@ def _cmd_camera(args) -> int:
     if not 0 <= start < end:
         raise ValueError(f"{args.input}: frame range {start}..{end} is empty (the input has {source.frame_count})")
     reporter = _reporter(args)
+    for warning in source.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     frames = [img for _, img in source.frames(start, end)]
     masks = None
     if args.masks:
-        table = index_folder(args.masks, (".png",))
-        masks = []
-        for i in range(start, end):
-            path = find(table, source.names[i], i)
-            masks.append(read_mask(path) if path else None)
-        if all(m is None for m in masks):
-            raise ValueError(f"{args.masks}: no mask PNG matches the frame names (e.g. {source.names[start]})")
+        mask_set = load_masks(args.masks, source.names, range(start, end), (source.width, source.height))
+        masks = mask_set.masks
+        for warning in mask_set.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
     depth = None
     if args.depth:
         table = index_folder(args.depth, (".png", ".npy"))
@@ -99,7 +88,7 @@ def _cmd_camera(args) -> int:
                 depth[i] = read_depth(path)
         if not depth:
             raise ValueError(f"{args.depth}: no depth file matches the frame names (e.g. {source.names[start]})")
-    intrinsics = _parse_floats(args.intrinsics, 4, "--intrinsics") if args.intrinsics else None
+    intrinsics = parse_intrinsics(args.intrinsics, (source.width, source.height)) if args.intrinsics else None
     weights = device = None
     if args.backend == "paper":
         from pathlib import Path
@@ -136,16 +125,26 @@ def _reporter(args):
     return TqdmReporter() if mode == "bar" and sys.stderr.isatty() else NullReporter()
 
 
-DEMO_SCENE = {"preset": "walk-along", "frames": 240, "width": 640, "height": 360, "seed": 0}
+DEMO_SCENE = {"preset": "walk-along", "frames": 150, "width": 640, "height": 360, "seed": 0,
+              "motion": "procedural-walk"}
 
 
 def _demo_video() -> str:
-    """The built-in demo: a rendered walk-along (the bench's default scene), cached after the first run."""
+    """The built-in demo: the procedural walk rendered as a walk-along (no data needed), cached after the first run."""
     from .synth import SynthSettings, load_ground_truth, synthesize
 
     print("tram reconstruct --demo: rendering the demo scene (once; cached after the first run)", file=sys.stderr)
     scene = synthesize(SynthSettings(**DEMO_SCENE), log=lambda m: print(m, file=sys.stderr))
     return str(load_ground_truth(scene).video)
+
+
+def _people_choice(text: str):
+    from .people.select import parse_people_choice
+
+    try:
+        return parse_people_choice(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def _cmd_reconstruct(args) -> int:
@@ -166,7 +165,7 @@ def _cmd_reconstruct(args) -> int:
                                  height=args.height, device=args.device, precision=args.precision,
                                  depth_model=args.depth_model, camera_backend=args.camera_backend,
                                  body_backend=args.body_backend, models=args.models,
-                                 cache_dir=args.cache)
+                                 cache_dir=args.cache, people=args.people, max_people=args.max_people)
     try:
         result = reconstruct(video, output, options, reporter=reporter)
     except NoPersonError as exc:
@@ -187,20 +186,46 @@ def _cmd_reconstruct(args) -> int:
 
         contact_sheet(result, picture)
     if args.progress == "json":
-        for warning in result.warnings:
+        for warning in result.warnings:         # the implausible numbers among them
             reporter.warning(warning)
-        for finding in verdict.silent:
-            reporter.warning(f"implausible {finding.check} ({finding.subject}): {finding.value:.3g}, "
-                             f"plausible {finding.bound}")
         reporter.done(str(result_path))
     else:
         from .metrics.plausibility import format_verdict
 
         print(format_summary(summarize(result)))
         print(format_verdict(numbers, verdict))
-        wrote = [str(output)] + ([str(result_path)] if output.suffix == ".blend" else []) + ([picture] if picture else [])
-        print("wrote " + " and ".join(wrote))
+        wrote = [output] + ([result_path] if output.suffix == ".blend" else []) + ([picture] if picture else [])
+        print("wrote " + " and ".join(map(str, wrote)))
     return 0
+
+
+def _cmd_batch(args) -> int:
+    from pathlib import Path
+
+    from .batch import BatchOptions, format_rows, run_batch
+
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
+    inputs, ray = list(args.inputs), args.ray
+    if ray not in (None, "local", "auto") and Path(ray).exists():
+        inputs.insert(0, ray)       # `--ray CLIP ...`: argparse took the first input for the address
+        ray = "local"
+    defaults = vars(_add_reconstruct_options(argparse.ArgumentParser()).parse_args([]))
+    forwarded = []
+    for dest, default in defaults.items():
+        if getattr(args, dest) != default:
+            forwarded += [f"--{dest.replace('_', '-')}", str(getattr(args, dest))]
+    paper = "paper" in (args.backend, args.camera_backend, args.body_backend)
+    options = BatchOptions(out=Path(args.out), reconstruct_args=forwarded, blend=args.blend, fbx=args.fbx,
+                           no_retry=args.no_retry, jobs=args.jobs, ray=ray, gpu=paper and args.device != "cpu",
+                           device=args.device)
+    rows, code = run_batch(inputs, options)
+    if args.json:
+        print(json.dumps({"manifest": str(options.out / "tram-batch.json"), "exit_code": code, "clips": rows},
+                         indent=2, default=str))
+    else:
+        print(format_rows(rows))
+    return code
 
 
 def _checks(result, result_path, options):
@@ -323,6 +348,35 @@ def _cmd_doctor(args) -> int:
     return 0
 
 
+def _add_reconstruct_options(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of `tram reconstruct` that `tram batch` passes on to every clip."""
+    p.add_argument("--backend", default="lite", choices=("lite", "paper"),
+                   help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's models: masked "
+                        "DROID-SLAM, metric depth, VIMO (see `tram models`)")
+    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
+                   help="paper backend: precision of the networks (bf16 on CPU, fp16/bf16 on CUDA)")
+    p.add_argument("--depth-model", default="zoedepth",
+                   choices=("zoedepth", "depth-anything-indoor", "depth-anything-outdoor", "none"),
+                   help="paper backend: metric depth for the scale (zoedepth = TRAM's ZoeD_N; depth-anything-* = "
+                        "Depth Anything V2 metric small, Apache-2.0, ~4x faster on CPU; none = scale from the person)")
+    p.add_argument("--camera-backend", choices=("lite", "paper"),
+                   help="override --backend for the camera stage (e.g. --backend paper --camera-backend lite: "
+                        "VIMO and depth with the CPU-friendly COLMAP camera)")
+    p.add_argument("--body-backend", choices=("lite", "paper"), help="override --backend for the body stage")
+    p.add_argument("--start", type=int, default=0, help="first video frame (0-based)")
+    p.add_argument("--end", type=int, default=0, help="end frame, exclusive; 0 = to the end")
+    p.add_argument("--focal", type=float, help="focal length in pixels, when known")
+    p.add_argument("--height", type=float, help="the person's height in metres, when known")
+    p.add_argument("--people", default="all", type=_people_choice, metavar="all|main|N",
+                   help="who is reconstructed: every tracked person (default), the most prominent one "
+                        "(size x time in view), or the N most prominent")
+    p.add_argument("--max-people", type=int, default=8,
+                   help="at most this many people (the most prominent; a warning says how many were left out)")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"))
+    p.add_argument("--models", help="models folder")
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tram", description="Video of a person -> metric 3D camera and SMPL motion (TRAM).")
@@ -380,28 +434,26 @@ def build_parser() -> argparse.ArgumentParser:
                         "and write a picture next to the output")
     p.add_argument("--picture", help="also write a picture: frames with the skeletons drawn, and a top view (PNG)")
     p.add_argument("-o", "--output", required=True, help="shot.npz (result file) or shot.blend (also writes shot.npz)")
-    p.add_argument("--backend", default="lite", choices=("lite", "paper"),
-                   help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's models: masked "
-                        "DROID-SLAM, metric depth, VIMO (see `tram models`)")
-    p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"),
-                   help="paper backend: precision of the networks (bf16 on CPU, fp16/bf16 on CUDA)")
-    p.add_argument("--depth-model", default="zoedepth",
-                   choices=("zoedepth", "depth-anything-indoor", "depth-anything-outdoor", "none"),
-                   help="paper backend: metric depth for the scale (zoedepth = TRAM's ZoeD_N; depth-anything-* = "
-                        "Depth Anything V2 metric small, Apache-2.0, ~4x faster on CPU; none = scale from the person)")
-    p.add_argument("--camera-backend", choices=("lite", "paper"),
-                   help="override --backend for the camera stage (e.g. --backend paper --camera-backend lite: "
-                        "VIMO and depth with the CPU-friendly COLMAP camera)")
-    p.add_argument("--body-backend", choices=("lite", "paper"), help="override --backend for the body stage")
-    p.add_argument("--start", type=int, default=0, help="first video frame (0-based)")
-    p.add_argument("--end", type=int, default=0, help="end frame, exclusive; 0 = to the end")
-    p.add_argument("--focal", type=float, help="focal length in pixels, when known")
-    p.add_argument("--height", type=float, help="the person's height in metres, when known")
-    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"))
-    p.add_argument("--models", help="models folder")
+    _add_reconstruct_options(p)
     p.add_argument("--cache", help="stage cache folder (default: <output>.tram-cache next to the result)")
     p.add_argument("--progress", choices=("bar", "json", "none"), default="bar")
     p.set_defaults(func=_cmd_reconstruct)
+
+    p = sub.add_parser("batch", help="many clips: `tram reconstruct` each (local processes or Ray), resumable")
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="video, folder of videos / frame folders, or a list file (one path a line)")
+    p.add_argument("--out", required=True, help="folder: OUT/<clip>/<clip>.npz per clip, OUT/tram-batch.json")
+    p.add_argument("--jobs", type=int, help="clips at once (default: half the cores for lite, one per GPU "
+                   "for paper, at most what the memory holds; with --ray: tasks in flight, default all)")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="run the clips as Ray tasks: a local Ray without ADDRESS, `auto` or an address for a "
+                        "cluster (OUT must be on a filesystem every node sees); needs `pip install ray`")
+    p.add_argument("--blend", action="store_true", help="also OUT/<clip>/<clip>.blend (the extension's batch)")
+    p.add_argument("--fbx", action="store_true", help="also OUT/<clip>/<clip>.fbx")
+    p.add_argument("--no-retry", action="store_true", help="on a re-run, leave failed clips failed")
+    p.add_argument("--json", action="store_true", help="the summary as JSON")
+    _add_reconstruct_options(p)
+    p.set_defaults(func=_cmd_batch)
 
     p = sub.add_parser("bench", help="measure the stages on rendered ground-truth scenes and real data")
     p.add_argument("suite", choices=("ci", "default", "masking", "real"),
