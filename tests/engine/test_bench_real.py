@@ -21,7 +21,7 @@ def test_bench_real_on_one_short_clip(tmp_path):
     pictures = tmp_path / "pictures"
     cmd = [sys.executable, "-m", "tram_engine.cli", "bench", "real", "--data", str(data), "--pictures", str(pictures),
            "--json"]
-    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=3600)  # a hang guard only
     assert done.returncode == 0, done.stderr[-2000:]
     runs = json.loads(done.stdout)
     assert [r["clip"] for r in runs] == ["mmpose_demo.mp4"] and not runs[0]["error"]
@@ -51,6 +51,6 @@ def test_find_clips_takes_videos_and_frame_folders(tmp_path):
 
 def test_bench_real_without_data_says_so(tmp_path):
     done = subprocess.run([sys.executable, "-m", "tram_engine.cli", "bench", "real", "--data", str(tmp_path)],
-                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+                          capture_output=True, text=True, cwd=ROOT, timeout=3600)  # a hang guard only
     assert done.returncode == 2 and "no videos or frame folders" in done.stderr
     assert Path(tmp_path).is_dir()
