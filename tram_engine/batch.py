@@ -444,7 +444,8 @@ class Display:
 
     def worker(self, slot: int, run: ClipRun | None) -> None:
         if slot < len(self.lines):
-            text = "idle" if run is None else f"{run.clip.name}: {run.stage} {run.done_frames[0]}/{run.done_frames[1]}"
+            done, total = run.done_frames if run else (0, 0)
+            text = "idle" if run is None else f"{run.clip.name}: {run.stage}" + (f" {done}/{total}" if total else "")
             self.lines[slot].set_description_str(f"  [{slot + 1}] {text}")
 
     def finished(self, name: str, entry: dict) -> None:
@@ -618,6 +619,7 @@ def _run_ray(todo, manifest, options, done_before, total, log) -> None:
     address = None if options.ray == "local" else options.ray
     ray.init(address=address, include_dashboard=False, logging_level="WARNING", log_to_driver=False,
              configure_logging=True)
+    signal.signal(signal.SIGTERM, _raise_interrupt)       # ray.init put its own in (it exits at once)
     display = Display(total, done_before, 0, log)
     pending: dict = {}
     try:

@@ -255,9 +255,10 @@ def _gone(pid: int, wait_s: float = 60) -> bool:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_sigint_stops_the_children_and_leaves_the_clips_pending(tmp_path, monkeypatch):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_stops_the_children_and_leaves_the_clips_pending(tmp_path, monkeypatch, sig):
     driver, out, pids = _start_driver(tmp_path, {"a": "wait", "b": "stubborn"})
-    driver.send_signal(signal.SIGINT)
+    driver.send_signal(sig)
     _, err = driver.communicate(timeout=120)
     assert driver.returncode == batch.INTERRUPTED, err
     assert all(_gone(p) for p in pids.values())          # "b" ignored SIGINT and was killed after the grace
