@@ -1,7 +1,7 @@
 """People stage speed (frames/s) at 640 px, multi-person tracker against the single-person
 mp.solutions.pose stage it replaced, on the same frames in the same run.
 
-Clips from ../shared/data: 1 person (tennis), 2 (basketball), 3-6 (rugby). Not a test: the
+Clips from ../shared/data: 1 person (tennis), 2 (boxing), 2 small ones (basketball), 3-6 (rugby). Not a test: the
 numbers depend on the machine and its load.
 
     .venv/bin/python benchmarks/bench_people.py [--frames 60]
@@ -20,7 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 CLIPS = (("1 person", "videos_people/gvhmr_tennis.mp4"),
-         ("2 people", "videos_people_more/glamr_basketball_two_people.mp4"),
+         ("2 people", "videos_people_more/slahmr_davis_boxing-fisheye_inputcrop.mp4"),
+         ("2 small", "videos_people_more/glamr_basketball_two_people.mp4"),
          ("4 people", "videos_people_more/slahmr_posetrack_022691_rugby_inputcrop.mp4"))
 
 
