@@ -29,8 +29,8 @@ from .settings import (
     DEFAULT_FRAMES,
     PRESETS,
     SynthSettings,
+    default_cache_dir,
     render_script_path,
-    repo_root,
     settings_hash,
 )
 
@@ -40,11 +40,6 @@ STDERR_TAIL_LINES = 25
 
 class SynthError(RuntimeError):
     """The render child failed, hung or could not start; the message carries its output tail."""
-
-
-def default_cache_dir() -> Path:
-    env = os.environ.get("TRAM_SYNTH_CACHE")
-    return Path(env) if env else repo_root() / ".cache" / "synth"
 
 
 # The render has hung when its folder and log stay unchanged this long. A slow render (a loaded

@@ -55,9 +55,7 @@ def motion_file(motion: str) -> Path:
     procedural walk needs no data: it is written once into the synth cache."""
     if motion == "procedural-walk":
         from .gait import write_walk
-        from .generate import default_cache_dir
-
-        from .settings import renderer_version
+        from .settings import default_cache_dir, renderer_version
 
         # named by the scene code's digest (gait.py in it): a changed walk is written anew
         path = default_cache_dir() / "motions" / f"procedural-walk-{renderer_version()[-12:]}.npz"

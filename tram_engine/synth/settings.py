@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -15,10 +16,10 @@ PRESETS = ("walk-along", "orbit", "pan", "static", "long", "close-follow", "cros
 # Default length per preset: "long" needs about 30 s for the camera to cover more than 20 m.
 DEFAULT_FRAMES = {"walk-along": 240, "orbit": 240, "pan": 240, "static": 240, "long": 900, "close-follow": 240,
                   "crossing": 120}
-MOTIONS = ("amass-hbp",)
+MOTIONS = ("amass-hbp", "procedural-walk")
 DEFAULT_FOCAL_PER_WIDTH = 0.9   # fx = 0.9 W: a 58 deg horizontal field of view
 # The modules whose code decides what a scene contains (the cache key includes their digest).
-SCENE_MODULES = ("settings.py", "motion.py", "body.py", "camera_paths.py", "environment.py", "plan.py")
+SCENE_MODULES = ("settings.py", "motion.py", "gait.py", "body.py", "camera_paths.py", "environment.py", "plan.py")
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,11 @@ def settings_hash(settings: SynthSettings, version: str | None = None) -> str:
 
 def repo_root() -> Path:
     return Path(__file__).resolve().parents[2]
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("TRAM_SYNTH_CACHE")
+    return Path(env) if env else repo_root() / ".cache" / "synth"
 
 
 def render_script_path() -> Path:
