@@ -73,3 +73,8 @@ print(f"setup: ok  numpy {numpy.__version__}  scipy {scipy.__version__}  opencv 
       f"torch {torch.__version__}  bpy {bpy.app.version_string}  pycolmap {pycolmap.__version__}  "
       f"mediapipe {mediapipe.__version__}")
 PYEOF
+
+# Ray for `tram batch --ray` and its test (users: pip install 'tram-engine[ray]'); a 80 MB wheel, numpy untouched.
+if ! "$VPY" -c 'import ray, sys; sys.exit(ray.__version__ != "2.61.0")' 2>/dev/null; then
+  "$VPY" -m pip install --quiet "ray==2.61.0"   # pinned: the version the tests ran with
+fi
