@@ -95,7 +95,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         kf = selection.keyframes
         motion = analyse(grays, small_masks, kf) if options.rotation else None
         if motion is not None and motion.label == "rotation":
-            est = _rotation_estimate(grays, small_masks, K0 * scale, search, focal_source, motion, reporter)
+            est = _rotation_estimate(grays, small_masks, K0 * scale, search, focal_source, motion, kf, reporter)
             est.intrinsics = est.intrinsics / scale
             est.start, est.image_size = start, (W0, H0)
             est.stats.update(seconds_total=time.perf_counter() - t0, process_scale=scale,
@@ -621,7 +621,8 @@ def _segments(anchors, n):
     return segs
 
 
-def _rotation_estimate(grays, masks, K_small, search: bool, focal_source: str, motion, reporter) -> CameraEstimate:
+def _rotation_estimate(grays, masks, K_small, search: bool, focal_source: str, motion, keyframes,
+                       reporter) -> CameraEstimate:
     """A camera that turns in place: rotations from the homographies, the centre held at the origin,
     the focal from the same homographies when it is not given (processing pixels)."""
     n = len(grays)
@@ -638,7 +639,7 @@ def _rotation_estimate(grays, masks, K_small, search: bool, focal_source: str, m
             K_small = np.array([f, f, w / 2.0, h / 2.0])
             focal_source = "estimated:rotation"
     K = np.array([[K_small[0], 0, K_small[2]], [0, K_small[1], K_small[3]], [0, 0, 1.0]])
-    fixed, zoomed, zoom, measured = chain_rotations(grays, masks, K, reporter)
+    fixed, zoomed, zoom, measured = chain_rotations(grays, masks, K, keyframes, reporter)
     zoom_ratio = float(zoom.max() / zoom.min())
     zooming = zoom_ratio > ZOOM_FACTOR
     if zooming:

@@ -33,6 +33,8 @@ class PairMotion:
     motion_px: float          # track displacement (its PERCENTILE)
     parallax_px: float        # distance of the tracks from the homography (its PERCENTILE)
     inliers: int
+    points_a: np.ndarray = None   # (n,2) the homography's inlier tracks in a and b
+    points_b: np.ndarray = None
 
 
 @dataclass
@@ -68,8 +70,9 @@ def pair_motion(a: np.ndarray, b: np.ndarray, mask_a=None, ia: int = 0, ib: int 
         return None
     proj = cv2.perspectiveTransform(p[None], H)[0]
     residual = np.linalg.norm(proj - q, axis=1)
+    keep = inl.ravel() > 0
     return PairMotion(ia, ib, H, float(np.percentile(np.linalg.norm(q - p, axis=1), PERCENTILE)),
-                      float(np.percentile(residual, PERCENTILE)), int(inl.sum()))
+                      float(np.percentile(residual, PERCENTILE)), int(keep.sum()), p[keep], q[keep])
 
 
 def analyse(grays, masks, keyframes, ratio: float = PARALLAX_RATIO, span: int = SPAN) -> MotionAnalysis:
@@ -157,26 +160,50 @@ def zoom_factor(H: np.ndarray, K: np.ndarray) -> float:
     return float(np.sqrt(sv[1] * sv[2]) / sv[0])   # (1, s, s): zooming out
 
 
-def chain_rotations(grays, masks, K: np.ndarray, reporter=None):
-    """From frame-to-frame homographies, the first camera as the world: camera-to-world rotations
-    (F,3,3) for a fixed focal, the same for a focal that follows the zoom, the focal ratio of each
-    frame to frame 0, and (F,) bool measured (False: held from the frame before)."""
+def _bearings(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+    rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(K).T
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def _rotation_between_rays(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation R minimising sum |R a_i - b_i|^2 (Kabsch): exact for a turning camera."""
+    U, _, Vt = np.linalg.svd(b.T @ a)
+    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+
+
+def relative_rotation(pm: PairMotion, K_a: np.ndarray, K_b: np.ndarray) -> np.ndarray:
+    """Rotation from camera a to camera b (x_b ~ K_b R K_a^-1 x_a), fitted to the inlier rays."""
+    return _rotation_between_rays(_bearings(pm.points_a, K_a), _bearings(pm.points_b, K_b))
+
+
+def chain_rotations(grays, masks, K: np.ndarray, keyframes=None, reporter=None):
+    """The first camera as the world: camera-to-world rotations (F,3,3) for a fixed focal, the same
+    for a focal that follows the zoom, the focal ratio of each frame to frame 0, and (F,) bool
+    measured (False: held from the frame before). Keyframes are chained one to the next and every
+    other frame is measured from the keyframe before it, so the error adds up once per keyframe,
+    not once per frame."""
     n = len(grays)
+    anchors = sorted(set(keyframes or range(n)) | {0})
     fixed, zoomed = np.tile(np.eye(3), (n, 1, 1)), np.tile(np.eye(3), (n, 1, 1))
     measured = np.ones(n, bool)
     zoom = np.ones(n)
-    K_inv = np.linalg.inv(K)
-    for i in range(1, n):
-        pm = pair_motion(grays[i - 1], grays[i], None if masks is None else masks[i - 1], i - 1, i)
-        if pm is None:
-            fixed[i], zoomed[i], zoom[i], measured[i] = fixed[i - 1], zoomed[i - 1], zoom[i - 1], False
-            continue
-        s = zoom_factor(pm.H, K)
-        zoom[i] = zoom[i - 1] * s
-        K_prev, K_here = with_focal_scaled(K, zoom[i - 1]), with_focal_scaled(K, zoom[i])
-        # x_i = K_i R K_(i-1)^-1 x_(i-1) with R the rotation from camera i-1 to camera i
-        fixed[i] = fixed[i - 1] @ nearest_rotation(K_inv @ pm.H @ K).T
-        zoomed[i] = zoomed[i - 1] @ nearest_rotation(np.linalg.inv(K_here) @ pm.H @ K_prev).T
-        if reporter is not None and i % 20 == 0:
-            reporter.progress("camera", i, n, "rotation")
+
+    def step(a: int, b: int) -> bool:
+        pm = pair_motion(grays[a], grays[b], None if masks is None else masks[a], a, b)
+        if pm is None or pm.inliers < MIN_TRACKS:
+            return False
+        zoom[b] = zoom[a] * zoom_factor(pm.H, with_focal_scaled(K, zoom[a]))
+        fixed[b] = fixed[a] @ relative_rotation(pm, K, K).T
+        zoomed[b] = zoomed[a] @ relative_rotation(pm, with_focal_scaled(K, zoom[a]), with_focal_scaled(K, zoom[b])).T
+        return True
+
+    def hold(a: int, b: int) -> None:
+        fixed[b], zoomed[b], zoom[b], measured[b] = fixed[a], zoomed[a], zoom[a], False
+
+    for a, b in zip(anchors, anchors[1:] + [n - 1]):
+        for i in range(a + 1, b + 1):          # up to and with the next keyframe, each from keyframe a
+            if not step(a, i) and not step(i - 1, i):
+                hold(i - 1, i)
+        if reporter is not None:
+            reporter.progress("camera", b + 1, n, "rotation")
     return fixed, zoomed, zoom, measured
