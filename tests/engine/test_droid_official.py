@@ -277,7 +277,8 @@ def test_upsampled_depths_come_from_the_disparities_before_the_last_global_step(
 
 def test_a_failed_cholesky_is_no_step_and_a_good_one_is_the_damped_solve():
     y = torch.ones(6, dtype=torch.float64)
-    assert torch.equal(ba._damped_solve(-torch.eye(6, dtype=torch.float64), y, 1e-4, 0.1), torch.zeros(6, dtype=torch.float64))
+    zero = torch.zeros(6, dtype=torch.float64)
+    assert torch.equal(ba._damped_solve(-torch.eye(6, dtype=torch.float64), y, 1e-4, 0.1), zero)
     S = torch.diag(torch.arange(1.0, 7.0, dtype=torch.float64))
     expected = y / (torch.diagonal(S) * (1 + 1e-4) + 0.1)
     assert torch.allclose(ba._damped_solve(S, y, 1e-4, 0.1), expected, rtol=1e-12)
