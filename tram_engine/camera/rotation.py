@@ -19,7 +19,7 @@ import numpy as np
 PARALLAX_RATIO = 0.05         # off-homography residual over track motion: translation keeps it, rotation shrinks it
 SPAN = 2                      # pairs two keyframes apart: twice the baseline, so rotation and translation separate
 MIN_MOTION_PX = 3.0           # a pair whose tracks moved less (at 640 px) says nothing about parallax
-ZOOM_FACTOR = 1.08            # a focal change larger than this over the clip is a zoom
+ZOOM_FACTOR = 1.15            # a focal change larger than this over the clip is a zoom (a handheld step reads 1.09)
 FOV_RANGE_DEG = (20.0, 120.0)  # where the focal search looks (horizontal)
 MIN_TRACKS = 20
 PERCENTILE = 80               # a near object over a fifth of the background still counts as parallax
