@@ -6,11 +6,13 @@ and ZoeD_N from ../shared/docs/checkpoints/, DroidNet at its default initialisat
 SMPL file of SMPL's size, so the first GPU run needs nothing downloaded. The timings are real, the
 outputs are not. Random DROID weights cannot decide which frames move: keyframes are forced every
 --keyframe-every frames (every frame in the stride-10 focal search, as a moving camera gives),
-the motion filter's encoders still run on every frame. DROID runs under the row's precision
-(fp16 or bf16 autocast, fp32). The people stage is the engine's (BlazePose), not TRAM's detector.
+the motion filter's encoders still run on every frame. DROID runs at --droid-precision (default
+auto: TRAM's fp16 autocast on CUDA, fp32 on CPU, where bf16 convolutions without AVX-512 BF16 are
+several times slower, bench_droid_autocast.py). The people stage is the engine's (BlazePose), not
+TRAM's detector.
 
     .venv/bin/python benchmarks/bench_paper_speed.py [--video CLIP] [--end 60] [--device cpu|cuda]
-        [--precisions fp32,bf16] [--models DIR] [--keyframe-every 4] [--focal F]
+        [--precisions fp32,bf16] [--models DIR] [--keyframe-every 4] [--focal F] [--droid-precision auto]
 
 Peak memory: the resident set's peak within each stage, sampled every 20 ms (CPU), and
 torch.cuda.max_memory_allocated per stage (CUDA).
@@ -143,7 +145,7 @@ def run_one(args) -> dict:
     from tram_engine.pipeline import ReconstructOptions, reconstruct
 
     _force_keyframes(args.keyframe_every)
-    slam.SlamOptions = functools.partial(slam.SlamOptions, precision=args.precision)
+    slam.SlamOptions = functools.partial(slam.SlamOptions, precision=args.droid_precision)
     cuda = args.device.startswith("cuda")
     clock = StageClock(cuda)
     with tempfile.TemporaryDirectory() as tmp:
@@ -154,7 +156,7 @@ def run_one(args) -> dict:
         total = time.perf_counter() - t0
     clock.finish()
     stats = result.extra.get("camera_stats", {})
-    return {"precision": args.precision, "device": args.device, "threads": torch.get_num_threads(),
+    return {"precision": args.precision, "droid_precision": args.droid_precision, "device": args.device, "threads": torch.get_num_threads(),
             "frames": args.end - args.start, "seconds": clock.seconds, "peak_mb": clock.peak_mb, "total": total,
             "keyframes": stats.get("keyframes"), "people": len(result.people),
             "scale_source": result.camera.scale_source}
@@ -170,6 +172,7 @@ def main() -> None:
     parser.add_argument("--models", default=None, help="a models folder (default: random full-size checkpoints)")
     parser.add_argument("--keyframe-every", type=int, default=4)
     parser.add_argument("--focal", type=float, default=None, help="known focal: skips DROID's focal search")
+    parser.add_argument("--droid-precision", default="auto", help="auto (fp16 on CUDA, fp32 on CPU), fp32, fp16, bf16")
     parser.add_argument("--precision", help=argparse.SUPPRESS)          # the child's single run
     args = parser.parse_args()
     if args.precision:
@@ -182,7 +185,8 @@ def main() -> None:
         for precision in precisions:
             cmd = [sys.executable, __file__, "--video", args.video, "--start", str(args.start), "--end", str(args.end),
                    "--device", args.device, "--models", models, "--keyframe-every", str(args.keyframe_every),
-                   "--precision", precision] + (["--focal", str(args.focal)] if args.focal else [])
+                   "--precision", precision, "--droid-precision", args.droid_precision] + \
+                (["--focal", str(args.focal)] if args.focal else [])
             print(f"running {precision} on {args.device} ...", flush=True)
             out = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)     # the child's progress goes to stderr
             lines = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")]
@@ -192,7 +196,8 @@ def main() -> None:
             rows.append(json.loads(lines[-1][len("RESULT "):]))
     first = rows[0]
     print(f"\n{Path(args.video).name}, frames {args.start}..{args.end} ({first['frames']}), {args.device}, "
-          f"{first['threads']} threads, DROID keyframes {first['keyframes']} (forced every {args.keyframe_every})")
+          f"{first['threads']} threads, DROID keyframes {first['keyframes']} (forced every {args.keyframe_every}), "
+          f"DROID precision {first['droid_precision']}")
     print(f"{'stage':<8}" + "".join(f"{r['precision'] + ' s':>11}{'s/frame':>9}{'peak MB':>9}" for r in rows))
     for stage in STAGES:
         cells = "".join(f"{r['seconds'].get(stage, 0):>11.1f}{r['seconds'].get(stage, 0) / r['frames']:>9.2f}"
