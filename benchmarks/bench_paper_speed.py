@@ -156,7 +156,8 @@ def run_one(args) -> dict:
         total = time.perf_counter() - t0
     clock.finish()
     stats = result.extra.get("camera_stats", {})
-    return {"precision": args.precision, "droid_precision": args.droid_precision, "device": args.device, "threads": torch.get_num_threads(),
+    return {"precision": args.precision, "droid_precision": args.droid_precision, "device": args.device,
+            "threads": torch.get_num_threads(),
             "frames": args.end - args.start, "seconds": clock.seconds, "peak_mb": clock.peak_mb, "total": total,
             "keyframes": stats.get("keyframes"), "people": len(result.people),
             "scale_source": result.camera.scale_source}

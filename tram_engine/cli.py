@@ -165,7 +165,8 @@ def _cmd_reconstruct(args) -> int:
                                  height=args.height, device=args.device, precision=args.precision,
                                  depth_model=args.depth_model, camera_backend=args.camera_backend,
                                  body_backend=args.body_backend, models=args.models,
-                                 cache_dir=args.cache, people=args.people, max_people=args.max_people)
+                                 cache_dir=args.cache, people=args.people, max_people=args.max_people,
+                                 frames=args.frames)
     try:
         result = reconstruct(video, output, options, reporter=reporter)
     except NoPersonError as exc:
@@ -350,6 +351,9 @@ def _cmd_doctor(args) -> int:
 
 def _add_reconstruct_options(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The options of `tram reconstruct` that `tram batch` passes on to every clip."""
+    p.add_argument("--frames", default="decoded", choices=("decoded", "tram"),
+                   help="tram: every frame through OpenCV's JPEG at quality 95 and back, as TRAM reads its frames "
+                        "(to reproduce published numbers exactly)")
     p.add_argument("--backend", default="lite", choices=("lite", "paper"),
                    help="lite: no downloads (BlazePose, COLMAP, skeleton fit); paper: TRAM's models: masked "
                         "DROID-SLAM, metric depth, VIMO (see `tram models`)")

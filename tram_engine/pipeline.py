@@ -49,6 +49,7 @@ class NoPersonError(ValueError):
 @dataclass
 class ReconstructOptions:
     backend: str = "lite"
+    frames: str = "decoded"          # "tram": every frame through JPEG q95 and back, as TRAM reads its frames
     start: int = 0
     end: int | None = None
     focal: float | None = None
@@ -109,7 +110,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     camera_backend, body_backend = options.stage_backend("camera"), options.stage_backend("body")
     paper_files = _paper_files(options)
     video = Path(video)
-    source = open_frames(video)
+    source = open_frames(video, mode=options.frames)
     start = options.start
     end = min(options.end or source.frame_count, source.frame_count)
     if not 0 <= start < end:
@@ -123,7 +124,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     total = end - start
 
     # Every person is tracked and cached; which of them are reconstructed is chosen after.
-    people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, PEOPLE_BACKEND))
+    people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, PEOPLE_BACKEND,
+                                                *(("frames", options.frames),) if options.frames != "decoded" else ()))
     if people_stage.done:
         people = load_people(people_stage.dir / "people.npz")
     else:

@@ -52,3 +52,22 @@ def test_a_folder_source_round_trips_too_and_a_bad_mode_is_named(tmp_path):
     np.testing.assert_array_equal(plain, img)
     with pytest.raises(ValueError, match="decoded, tram"):
         open_frames(folder, mode="jpeg")
+
+
+def test_reconstruct_reads_the_frames_the_way_it_is_told(tmp_path, monkeypatch):
+    """`tram reconstruct --frames tram` reaches the frame source of every stage."""
+    from tram_engine import cli, pipeline
+
+    seen = []
+
+    def fake_open(path, mode="decoded", **kwargs):
+        seen.append(mode)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(pipeline, "open_frames", fake_open)
+    video = tmp_path / "clip.mp4"
+    video.write_bytes(b"")
+    assert cli.main(["reconstruct", str(video), "-o", str(tmp_path / "out.npz"), "--frames", "tram",
+                     "--progress", "none"]) == 2
+    assert cli.main(["reconstruct", str(video), "-o", str(tmp_path / "out.npz"), "--progress", "none"]) == 2
+    assert seen == ["tram", "decoded"]
