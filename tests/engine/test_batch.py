@@ -227,8 +227,10 @@ def _start_driver(tmp_path, modes):
     script = tmp_path / "driver.py"
     script.write_text(DRIVER.format(modes=modes, pid_dir=str(pid_dir), out=str(out)))
     env = dict(os.environ, PYTHONPATH=str(TESTS) + os.pathsep + str(ROOT))
+    # As from a terminal: a test run started in the background inherits SIGINT ignored, which Python keeps.
     driver = subprocess.Popen([sys.executable, str(script), *map(str, _clips(tmp_path, modes))], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     pids = {}
     deadline = time.monotonic() + 120          # only bounds a hang; the test waits for the children's pid files
     while len(pids) < len(modes) and time.monotonic() < deadline and driver.poll() is None:
