@@ -69,3 +69,17 @@ def test_tiles_cover_a_wide_frame_with_overlap():
     assert all(b[0] - a[0] <= 0.6 * 360 + 1 for a, b in zip(tiles, tiles[1:]))
     assert square_tiles(812, 720) == []       # nearly square: the full frame is enough
     assert square_tiles(360, 640)[-1][:2] == (0, 280)
+
+
+def test_importing_mediapipe_leaves_no_blocked_module_behind():
+    """The import blocks jax and friends for mediapipe alone: a None left in sys.modules made scipy's
+    ndimage (VIMO's crop, after the people stage in the same process) fail looking for jax arrays."""
+    import sys
+
+    from tram_engine.body.vimo.crops import crop
+    from tram_engine.people.bundle import import_mediapipe
+
+    import_mediapipe()
+    assert all(sys.modules.get(name, 0) is not None for name in ("jax", "sounddevice", "sentencepiece"))
+    image = np.full((60, 80, 3), 128, np.uint8)
+    assert crop(image, (40, 30), 0.2, size=16).shape == (3, 16, 16)

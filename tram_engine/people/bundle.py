@@ -19,14 +19,21 @@ LANDMARK_OUTPUTS = 5     # landmarks, presence, segmentation, heatmap, world lan
 
 
 def import_mediapipe():
-    # Keep mediapipe from importing optional heavy packages it does not need for pose.
-    for optional in ("jax", "sounddevice", "sentencepiece"):
-        sys.modules.setdefault(optional, None)
+    # Keep mediapipe from importing optional heavy packages it does not need for pose, for the import
+    # only: a None left in sys.modules breaks every later library that looks for them (scipy.ndimage
+    # asks whether an array is jax's, and failed inside VIMO's crop after the people stage).
+    blocked = [name for name in ("jax", "sounddevice", "sentencepiece") if name not in sys.modules]
+    for name in blocked:
+        sys.modules[name] = None
     try:
         import mediapipe as mp
     except ImportError as exc:
         raise RuntimeError("the lite people backend needs mediapipe 0.10.21 (scripts/setup.sh installs it): "
                            f"{exc}") from exc
+    finally:
+        for name in blocked:
+            if sys.modules.get(name, 0) is None:
+                del sys.modules[name]
     return mp
 
 
