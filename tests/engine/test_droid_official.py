@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from helpers.droid import constant_flow_net
 
 from tram_engine.camera.droid import ba, lie, projective, slam
 from tram_engine.camera.droid.net import DroidNet, convex_upsample
@@ -23,13 +24,6 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 K8 = torch.tensor([10.0, 10.0, 6.0, 4.0])
 
 
-def _net(flow_px: float) -> DroidNet:
-    torch.manual_seed(0)
-    net = DroidNet().eval()
-    with torch.no_grad():
-        net.update.delta[2].weight.zero_()
-        net.update.delta[2].bias.fill_(flow_px)
-    return net
 
 
 def _images(n, seed=0):
@@ -39,7 +33,7 @@ def _images(n, seed=0):
 
 def _state(n, options=None):
     """n keyframes 0.2 apart along x, unit disparity, at 1/8 of a 96 x 64 image."""
-    s = slam.DroidSLAM(_net(0.0), K8, options)
+    s = slam.DroidSLAM(constant_flow_net(0.0), K8, options)
     s.poses = lie.identity((n,))
     s.poses[:, 0] = -0.2 * torch.arange(n)
     s.disps = torch.ones(n, 8, 12)
@@ -53,7 +47,7 @@ def _state(n, options=None):
 # 1 ---------------------------------------------------------------------------------------------
 
 def test_keyframe_zero_keeps_channel_zero_of_its_context_and_the_filter_reads_the_full_maps(monkeypatch):
-    net = _net(3.0)                                   # 3 px of flow everywhere: every frame is a keyframe
+    net = constant_flow_net(3.0)                      # 3 px of flow everywhere: every frame is a keyframe
     s = slam.DroidSLAM(net, K8)
     images, cells = _images(2), torch.zeros(2, 8, 12, dtype=torch.bool)
     seen = []
@@ -266,7 +260,8 @@ def test_upsampled_depths_come_from_the_disparities_before_the_last_global_step(
                                                                                real(poses, disps, *a, **k))[1])
     options = slam.SlamOptions(area=64 * 96, warmup=4, backend_steps=(2,))
     images = _images(8, seed=1)
-    run, _ = slam.run_slam(_net(3.0), images, torch.zeros(8, 8, 12, dtype=torch.bool), K8, options, fill=False)
+    no_person = torch.zeros(8, 8, 12, dtype=torch.bool)
+    run, _ = slam.run_slam(constant_flow_net(3.0), images, no_person, K8, options, fill=False)
     assert run.count >= 4
     expected = convex_upsample(calls[-1], run.upmask)
     assert torch.allclose(run.upsampled_depths(), expected, atol=1e-6)
@@ -306,7 +301,7 @@ def test_precision_autocast_storage_and_the_keyframe_buffer():
     with pytest.raises(ValueError, match="precision"):
         slam._amp_dtype("fp8", torch.device("cpu"))
     images, cells = _images(3), torch.zeros(3, 8, 12, dtype=torch.bool)
-    s = slam.DroidSLAM(_net(3.0), K8, slam.SlamOptions(precision="bf16", max_keyframes=2))
+    s = slam.DroidSLAM(constant_flow_net(3.0), K8, slam.SlamOptions(precision="bf16", max_keyframes=2))
     with torch.no_grad():
         assert s.motion_filter(0, images[0], cells[0]) and s.motion_filter(1, images[1], cells[1])
         assert s.fmaps.dtype == s.hidden.dtype == s.inp.dtype == torch.bfloat16
@@ -318,6 +313,7 @@ def test_precision_autocast_storage_and_the_keyframe_buffer():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA is needed for TRAM's fp16 autocast")
 def test_cuda_runs_under_fp16_with_half_storage():
     options = slam.SlamOptions(area=64 * 96, warmup=4, backend_steps=(1,), device="cuda")
-    run, poses = slam.run_slam(_net(3.0).cuda(), _images(8), torch.zeros(8, 8, 12, dtype=torch.bool), K8, options)
+    no_person = torch.zeros(8, 8, 12, dtype=torch.bool)
+    run, poses = slam.run_slam(constant_flow_net(3.0).cuda(), _images(8), no_person, K8, options)
     assert run.fmaps.dtype == run.hidden.dtype == run.inp.dtype == torch.float16
     assert torch.isfinite(poses).all() and run.poses.dtype == torch.float32

@@ -17,6 +17,7 @@ import os
 import numpy as np
 import pytest
 import torch
+from helpers.droid import constant_flow_net
 from conftest import shared_data
 
 from tram_engine.camera.base import CameraEstimate
@@ -40,13 +41,6 @@ def _tiny(preset):
     return gt, _frames(gt.video), _masks(gt)
 
 
-def _net(flow_px: float) -> DroidNet:
-    torch.manual_seed(0)
-    net = DroidNet().eval()
-    with torch.no_grad():
-        net.update.delta[2].weight.zero_()
-        net.update.delta[2].bias.fill_(flow_px)
-    return net
 
 
 def test_slam_size_rule():
@@ -80,7 +74,7 @@ def test_mask_weights_zeroes_only_source_person_cells():
 
 def test_static_clip_gives_identity_poses_without_slam():
     gt, frames, masks = _tiny("static")
-    est = slam.estimate(frames, masks, net=_net(0.0), options=slam.SlamOptions(area=AREA), start=5)
+    est = slam.estimate(frames, masks, net=constant_flow_net(0.0), options=slam.SlamOptions(area=AREA), start=5)
     assert isinstance(est, CameraEstimate) and est.static
     assert est.R.shape == (48, 3, 3) and np.allclose(est.R, np.eye(3)) and np.allclose(est.t, 0)
     assert est.focal_source == "default" and est.intrinsics[0] == 320 and est.keyframes == [5]
@@ -89,7 +83,7 @@ def test_static_clip_gives_identity_poses_without_slam():
 def test_moving_clip_every_frame_gets_a_pose_and_person_cells_carry_no_weight():
     gt, frames, masks = _tiny("walk-along")
     n = 10
-    net = _net(3.0)
+    net = constant_flow_net(3.0)
     options = slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1))
     images, cells, _ = slam.prepare(frames[:n], masks[:n], AREA)
     assert cells.any()
@@ -111,7 +105,7 @@ def test_moving_clip_every_frame_gets_a_pose_and_person_cells_carry_no_weight():
 def test_focal_search_and_estimate_outputs():
     gt, frames, masks = _tiny("walk-along")
     n = 12
-    est = slam.estimate(frames[:n], masks[:n], net=_net(3.0),
+    est = slam.estimate(frames[:n], masks[:n], net=constant_flow_net(3.0),
                         options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)), start=100)
     assert not est.static and est.R.shape == (n, 3, 3) and est.t.shape == (n, 3)
     assert np.allclose(est.R @ est.R.transpose(0, 2, 1), np.eye(3), atol=1e-5)
@@ -152,7 +146,7 @@ def test_focal_search_and_estimate_outputs():
             self.calls.append((stage, done, total, message))
 
     record = Record()
-    known = slam.estimate(frames[:n], masks[:n], net=_net(3.0), focal=400.0, reporter=record,
+    known = slam.estimate(frames[:n], masks[:n], net=constant_flow_net(3.0), focal=400.0, reporter=record,
                           options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)))
     assert known.focal_source == "user" and known.stats["focal_search"] == {} and known.intrinsics[0] == 400.0
     assert [c[1] for c in record.calls if c[3].startswith("tracking")] == list(range(1, n + 1))
@@ -237,7 +231,7 @@ def test_filler_interpolates_between_keyframes_and_holds_after_the_last():
     """With a zero flow revision the targets are the current reprojections, so the motion-only BA
     has nothing to correct: the filler's output is its SE(3) interpolation of the keyframe poses."""
     s = _line_state(3)
-    s.net = _net(0.0)
+    s.net = constant_flow_net(0.0)
     s.tstamp = [0, 4, 8]
     s.poses[2] = lie.compose(lie.exp(torch.tensor([0.0, 0.0, 0.0, 0.0, 0.2, 0.0])), s.poses[2])
     images = torch.randint(0, 255, (11, 3, 64, 96), dtype=torch.uint8)
@@ -272,7 +266,7 @@ def test_the_camera_stage_runs_droid_from_a_weights_file(tmp_path):
     """`estimate_camera(backend="paper")` loads droid.pth as TRAM stores it (DDP prefix, 3-row heads)."""
     from tram_engine.camera import estimate_camera
 
-    state = {f"module.{k}": v for k, v in _net(0.0).state_dict().items()}
+    state = {f"module.{k}": v for k, v in constant_flow_net(0.0).state_dict().items()}
     for head in ("update.weight.2", "update.delta.2"):
         for part in ("weight", "bias"):
             key = f"module.{head}.{part}"
