@@ -4,9 +4,9 @@ A rotating camera sees every point through one homography per frame pair, H = K 
 its depth, so SfM finds no parallax and invents a translation from noise (a panning camera came
 out flying at 6-150 m/s). The test: fit a homography to the background tracks between keyframes;
 when the points' distance from it is a small share of how far they moved (no parallax), the
-camera is rotation-dominant. Then the rotations
-come from the homographies with the centre held, the focal from the same homographies (the one that
-makes every K^-1 H K a rotation), and a zoom shows as a scale K2 K1^-1 that no rotation explains.
+camera is rotation-dominant. Then the rotations are fitted to the tracked rays with the centre
+held, the focal is the one that makes every K^-1 H K a rotation, and a zoom shows as a scale
+K2 K1^-1 that no rotation explains.
 """
 
 from __future__ import annotations
