@@ -172,3 +172,18 @@ def test_cli_inspect(tmp_path, rng, capsys):
     (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04broken")
     assert main(["inspect", str(tmp_path / "bad.npz")]) == 2
     assert "bad.npz: not a readable result file" in capsys.readouterr().err
+
+
+def test_a_saved_result_gets_the_usual_file_mode(tmp_path, rng):
+    import os
+    import stat
+
+    from helpers.synthetic import random_result
+    from tram_engine.contract import save_result
+
+    umask = os.umask(0o022)
+    try:
+        path = save_result(random_result(rng, num_frames=5), tmp_path / "take.npz")
+    finally:
+        os.umask(umask)
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o644

@@ -68,6 +68,9 @@ def save_result(result: Result, path: str | os.PathLike) -> Path:
     except OSError as exc:
         raise ResultFileError(f"{path}: cannot write the result there ({exc.strerror or exc})") from exc
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)       # as open() would make it: mkstemp's 0600 hides it from others
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
             fh.flush()
