@@ -66,7 +66,6 @@ class ClipRun:
     numbers: dict = field(default_factory=dict)
     verdict: Verdict | None = None
     stage_seconds: dict = field(default_factory=dict)
-    result_path: str = ""
 
     def to_dict(self) -> dict:
         return {"clip": self.clip, "frames": self.frames, "seconds": self.seconds, "error": self.error,
@@ -96,7 +95,6 @@ def run_clip(clip: Path, work: Path, end: int | None = None, options=None, pictu
     if run.error:
         return run
     result = load_result(out)
-    run.result_path = str(out)
     run.frames = result.source.num_frames
     run.numbers, run.verdict = evaluate(result, people_keypoints(out.parent / f"{out.stem}.tram-cache"))
     if pictures is not None:

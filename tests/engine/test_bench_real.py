@@ -3,7 +3,6 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -31,7 +30,13 @@ def test_bench_real_on_one_short_clip(tmp_path):
     assert 1.25 < person["height_m"] < 1.9
     assert person["reprojection_pct_box"] < 10            # the fitted body lands on the detected person
     assert run["numbers"]["camera"]["hfov_deg"] > 0
-    assert run["verdict"]["summary"] == ("ok" if run["verdict"]["ok"] else run["verdict"]["summary"])
+    verdict = run["verdict"]
+    assert verdict["ok"] == (not verdict["findings"])
+    if verdict["ok"]:
+        assert verdict["summary"] == "ok"
+    else:
+        assert verdict["summary"].startswith("FAIL (warned: ")
+    assert all(f["warned"] for f in verdict["findings"])      # the pipeline wrote each failure as a warning
     picture = cv2.imread(str(pictures / "mmpose_demo.png"))
     assert picture is not None and picture.shape[1] > picture.shape[0]
     # the person's skeleton is drawn in its colour (BGR 60,180,255) on the frames
@@ -53,4 +58,3 @@ def test_bench_real_without_data_says_so(tmp_path):
     done = subprocess.run([sys.executable, "-m", "tram_engine.cli", "bench", "real", "--data", str(tmp_path)],
                           capture_output=True, text=True, cwd=ROOT, timeout=3600)  # a hang guard only
     assert done.returncode == 2 and "no videos or frame folders" in done.stderr
-    assert Path(tmp_path).is_dir()
