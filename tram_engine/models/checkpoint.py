@@ -81,7 +81,8 @@ def _import_model_modules() -> None:
     import importlib
 
     for module in ("tram_engine.body.vimo", "tram_engine.camera.droid", "tram_engine.depth.zoedepth",
-                   "tram_engine.depth.depth_anything"):
+                   "tram_engine.depth.depth_anything", "tram_engine.people.paper.vitdet",
+                   "tram_engine.people.paper.sam", "tram_engine.people.paper.deva"):
         try:
             importlib.import_module(module)
         except ModuleNotFoundError as exc:

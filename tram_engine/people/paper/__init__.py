@@ -1,0 +1,1 @@
+"""Paper people backend: TRAM's own detector (ViTDet), segmenter (SAM) and tracker (DEVA)."""
