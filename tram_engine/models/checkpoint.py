@@ -27,6 +27,7 @@ class CheckpointSpec:
     prepare: Callable[[object], dict]                 # file object -> state_dict as the official loader edits it
     ignored_prefixes: tuple[str, ...] = ()           # keys the official loader tolerates either way
     description: str = ""
+    read: Callable[[Path], object] | None = None      # file -> object, where not a torch file (detectron2's pickle)
 
 
 @dataclass
@@ -147,7 +148,7 @@ def check_state_dict(spec: CheckpointSpec, obj: object) -> KeyReport:
 
 def check_checkpoint(path: str | Path, model: str) -> KeyReport:
     spec = checkpoint_spec(model)
-    return check_state_dict(spec, read_checkpoint(path))
+    return check_state_dict(spec, (spec.read or read_checkpoint)(Path(path)))
 
 
 def load_into(module: torch.nn.Module, spec: CheckpointSpec, obj: object, source: str = "checkpoint",

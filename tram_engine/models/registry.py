@@ -38,6 +38,15 @@ MODEL_FILES = (
               "depth_anything_v2_metric_vkitti_vits.pth", None,
               "Hugging Face depth-anything/Depth-Anything-V2-Metric-VKITTI-Small, Apache-2.0 "
               "(--depth-model depth-anything-outdoor)", required=False),
+    # TRAM's people stage (--people-backend paper), as TRAM downloads them
+    ModelFile("paper", "people", "vitdet", "model_final_f05665.pkl", None,
+              "detectron2 ViTDet COCO zoo: https://dl.fbaipublicfiles.com/detectron2/ViTDet/COCO/"
+              "cascade_mask_rcnn_vitdet_h/f328730692/model_final_f05665.pkl"),
+    ModelFile("paper", "people", "sam", "sam_vit_h_4b8939.pth", None,
+              "Segment Anything ViT-H: https://dl.fbaipublicfiles.com/segment_anything/sam_vit_h_4b8939.pth"),
+    ModelFile("paper", "people", "deva", "DEVA-propagation.pth", None,
+              "DEVA release v1.0: https://github.com/hkchengrex/Tracking-Anything-with-DEVA/releases/download/"
+              "v1.0/DEVA-propagation.pth"),
 )
 
 

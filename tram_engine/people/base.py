@@ -30,7 +30,9 @@ def _read_mask(folder: str, frame: int) -> np.ndarray | None:
     path = Path(folder) / f"{frame:06d}.png"
     if not path.is_file():
         return None
-    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    # Unchanged, not grey: label maps may be 16-bit (TRAM's tracker can create more than 255 objects).
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    return image if image is None or image.ndim == 2 else image[..., 0]
 
 
 @dataclass
