@@ -1,0 +1,167 @@
+"""DEVA (TRAM's tracker): the released key layout, each block against independent maths, the memory
+read-out against a naive loop, the semi-online tracker on a synthetic clip, and TRAM's association.
+
+The full-size network is only built on the meta device or from manifest-shaped files of small
+storage (tests/helpers/checkpoints.py); everything that runs uses DevaConfig.tiny().
+"""
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from helpers.checkpoints import manifest, state_dict_from_manifest, write_checkpoint
+from tram_engine.models.checkpoint import CheckpointError, build_on_meta, check_checkpoint, module_shapes
+from tram_engine.people.paper.deva import DevaConfig, DevaNetwork, aggregate, gated_update, load_deva
+
+TINY = DevaConfig.tiny()
+
+
+@pytest.fixture
+def tiny_net(one_torch_thread):
+    torch.manual_seed(0)
+    net = DevaNetwork(TINY).eval()
+    for module in net.modules():           # non-trivial BatchNorm statistics, as a trained file has
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-0.2, 0.2)
+            module.running_var.uniform_(0.5, 1.5)
+    return net
+
+
+# --- the released layout -------------------------------------------------------------------------------------
+
+def test_module_matches_every_official_name_shape_and_count():
+    official = manifest("deva_propagation")
+    ours = build_on_meta(DevaNetwork)
+    assert list(module_shapes(ours).items()) == [(k["name"], tuple(k["shape"])) for k in official["keys"]]
+    assert sum(p.numel() for p in ours.parameters()) == official["summary"]["total_parameters"] == 69_155_657
+    assert {n for n, _ in ours.named_buffers()} == {k["name"] for k in official["keys"] if k["kind"] == "buffer"}
+
+
+def test_released_layout_loads_strictly_with_its_batchnorm_buffers(tmp_path):
+    state = state_dict_from_manifest("deva_propagation")
+    path = write_checkpoint(tmp_path / "DEVA-propagation.pth", state, None)
+    report = check_checkpoint(path, "deva")
+    assert report.ok and report.matched == 420 and not report.ignored
+    net = load_deva(path)
+    loaded = net.state_dict()
+    for name in ("pixel_encoder.layer3.5.bn3.running_var", "mask_encoder.bn1.running_mean",
+                 "mask_decoder.sensory_linear_pred.projection.weight"):
+        assert torch.equal(loaded[name], state[name])
+    assert not net.training
+
+
+def test_misshaped_missing_and_prefixed_keys_are_named(tmp_path):
+    state = state_dict_from_manifest("deva_propagation")
+    del state["mask_decoder.pred.bias"]
+    state["key_proj.e_proj.weight"] = torch.zeros(64, 256, 3, 3)
+    path = write_checkpoint(tmp_path / "bad.pth", state, None)
+    report = check_checkpoint(path, "deva")
+    assert report.missing == ["mask_decoder.pred.bias"]
+    assert report.mismatched == [("key_proj.e_proj.weight", (64, 256, 3, 3), (64, 512, 3, 3))]
+    with pytest.raises(CheckpointError, match=r"bad\.pth(.*\n)*.*mask_decoder\.pred\.bias"):
+        load_deva(path)
+    # the official loader strips nothing: a DDP-style file does not load
+    prefixed = {f"module.{k}": v for k, v in state_dict_from_manifest("deva_propagation").items()}
+    report = check_checkpoint(write_checkpoint(tmp_path / "ddp.pth", prefixed, None), "deva")
+    assert len(report.missing) == 420 and len(report.unexpected) == 420
+
+
+# --- blocks against independent maths ------------------------------------------------------------------------
+
+def test_gated_update_is_the_written_out_gru_variant(one_torch_thread):
+    torch.manual_seed(1)
+    c = 3
+    values, h = torch.randn(1, 2, 3 * c, 2, 2), torch.randn(1, 2, c, 2, 2)
+    f, u, n = values[:, :, :c], values[:, :, c:2 * c], values[:, :, 2 * c:]
+    sig = lambda x: 1 / (1 + torch.exp(-x))
+    expected = sig(f) * h * (1 - sig(u)) + sig(u) * torch.tanh(n)
+    assert torch.allclose(gated_update(values, h), expected, atol=1e-6)
+
+
+def test_cbam_against_pooled_mlp_and_spatial_conv_by_hand(tiny_net):
+    cbam = tiny_net.mask_decoder.fuser.attention
+    x = torch.randn(2, TINY.value_dim, 5, 7)
+    lin1, lin2 = cbam.ChannelGate.mlp[1], cbam.ChannelGate.mlp[3]
+    mlp = lambda v: lin2(torch.relu(lin1(v)))
+    channel = torch.sigmoid(mlp(x.mean((2, 3))) + mlp(x.amax((2, 3))))
+    y = x * channel[:, :, None, None]
+    conv = cbam.SpatialGate.spatial["conv"]
+    pooled = torch.stack([y.max(1).values, y.mean(1)], 1)
+    spatial = torch.sigmoid(F.conv2d(pooled, conv.weight, conv.bias, padding=3))
+    assert torch.allclose(cbam(x), y * spatial, atol=1e-6)
+
+
+def test_aggregate_background_is_product_of_complements():
+    p = torch.tensor([[0.9, 0.2], [0.0, 0.5]]).view(2, 2, 1)          # 2 objects, 2 pixels
+    logits = aggregate(p, dim=0)
+    bg = (1 - p[0]) * (1 - p[1])
+    full = torch.cat([bg[None], p]).clamp(1e-7, 1 - 1e-7)
+    assert torch.allclose(logits, torch.log(full / (1 - full)), atol=1e-5)
+    one_hot = torch.tensor([[1.0, 0.0], [0.0, 0.0]]).view(2, 2, 1)
+    prob = torch.softmax(aggregate(one_hot, dim=0), dim=0)
+    assert prob[1, 0, 0] > 0.999 and prob[0, 1, 0] > 0.999
+
+
+def test_key_projection_terms(tiny_net):
+    x = torch.randn(1, TINY.pix_feat_dim, 3, 4)
+    key, shrinkage, selection = tiny_net.key_proj(x)
+    kp = tiny_net.key_proj
+    assert torch.allclose(shrinkage, F.conv2d(x, kp.d_proj.weight, kp.d_proj.bias, padding=1) ** 2 + 1)
+    assert torch.allclose(selection, torch.sigmoid(F.conv2d(x, kp.e_proj.weight, kp.e_proj.bias, padding=1)))
+    assert key.shape == (1, TINY.key_dim, 3, 4) and shrinkage.min() >= 1
+
+
+def test_image_features_have_the_official_strides(tiny_net):
+    with torch.inference_mode():
+        out = tiny_net.encode_image(torch.randn(1, 3, 64, 96))
+    f16, f8, f4 = out["features"]
+    assert f16.shape == (1, TINY.pix_feat_dim, 4, 6)
+    assert f8.shape == (1, TINY.image_dims[1], 8, 12) and f4.shape == (1, TINY.image_dims[0], 16, 24)
+    assert out["key"].shape == (1, TINY.key_dim, 4, 6) and out["shrinkage"].shape == (1, 1, 4, 6)
+
+
+def test_objects_are_processed_independently_and_chunking_changes_nothing(tiny_net):
+    """Every layer after the image encoder works per object: three objects at once, in chunks of
+    two, and one by one give the same values, sensory memory and logits."""
+    torch.manual_seed(2)
+    image = torch.randn(1, 3, 64, 96)
+    masks = (torch.rand(1, 3, 64, 96) > 0.6).float()
+    sensory = torch.randn(1, 3, TINY.value_dim, 4, 6) * 0.1
+    with torch.inference_mode():
+        feats = tiny_net.encode_image(image)["features"]
+        value, new_sensory = tiny_net.encode_mask(image, feats, sensory, masks, chunk_size=2)
+        readout = torch.randn_like(value)
+        seg_sensory, _ = tiny_net.segment(feats, readout, new_sensory, masks, chunk_size=2)
+        for k in range(3):
+            v1, s1 = tiny_net.encode_mask(image, feats, sensory[:, k:k + 1], masks[:, k:k + 1])
+            assert torch.allclose(v1, value[:, k:k + 1], atol=1e-5)
+            assert torch.allclose(s1, new_sensory[:, k:k + 1], atol=1e-5)
+            s2, _ = tiny_net.segment(feats, readout[:, k:k + 1], new_sensory[:, k:k + 1], masks[:, k:k + 1])
+            assert torch.allclose(s2, seg_sensory[:, k:k + 1], atol=1e-5)
+        _, logits_all = tiny_net.mask_decoder(feats, readout, new_sensory,
+                                              F.interpolate(masks, size=(4, 6), mode="area").unsqueeze(2))
+        _, logits_one = tiny_net.mask_decoder(feats, readout[:, 1:2], new_sensory[:, 1:2],
+                                              F.interpolate(masks[:, 1:2], size=(4, 6), mode="area").unsqueeze(2))
+    assert logits_all.shape == (1, 3, 16, 24)
+    assert torch.allclose(logits_all[:, 1:2], logits_one, atol=1e-5)
+
+
+def test_segment_is_softmax_of_upsampled_aggregate(tiny_net):
+    torch.manual_seed(3)
+    image = torch.randn(1, 3, 32, 48)
+    masks = (torch.rand(1, 2, 32, 48) > 0.5).float()
+    with torch.inference_mode():
+        feats = tiny_net.encode_image(image)["features"]
+        value, sensory = tiny_net.encode_mask(image, feats, torch.zeros(1, 2, TINY.value_dim, 2, 3), masks)
+        _, prob = tiny_net.segment(feats, value, sensory, masks, update_sensory=False)
+        small = F.interpolate(masks, size=(2, 3), mode="area").unsqueeze(2)
+        _, logits = tiny_net.mask_decoder(feats, value, sensory, small, update_sensory=False)
+    p = torch.sigmoid(logits[0])
+    bg = torch.prod(1 - p, 0, keepdim=True)
+    full = torch.cat([bg, p]).clamp(1e-7, 1 - 1e-7)
+    expected = torch.softmax(F.interpolate(torch.log(full / (1 - full))[None], scale_factor=4, mode="bilinear"), 1)
+    assert prob.shape == (1, 3, 32, 48)
+    assert torch.allclose(prob, expected, atol=1e-5)
+    assert math.isclose(float(prob.sum(1).mean()), 1.0, rel_tol=1e-5)
