@@ -7,6 +7,7 @@ storage (tests/helpers/checkpoints.py); everything that runs uses DevaConfig.tin
 
 import math
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -165,3 +166,112 @@ def test_segment_is_softmax_of_upsampled_aggregate(tiny_net):
     assert prob.shape == (1, 3, 32, 48)
     assert torch.allclose(prob, expected, atol=1e-5)
     assert math.isclose(float(prob.sum(1).mean()), 1.0, rel_tol=1e-5)
+
+
+# --- memory read-out against a naive computation -------------------------------------------------------------
+
+def naive_readout(mem_key, mem_shrinkage, mem_values, query_key, query_selection, top_k):
+    """Loop over query pixels: the anisotropic L2 similarity of every memory element, its top k,
+    softmax, weighted values; also each element's summed weight (usage)."""
+    ck, n = mem_key.shape
+    out = np.zeros((mem_values.shape[0], query_key.shape[1]))
+    usage = np.zeros(n)
+    for m in range(query_key.shape[1]):
+        sims = [-mem_shrinkage[0, i] * sum(query_selection[c, m] * (mem_key[c, i] - query_key[c, m]) ** 2
+                                            for c in range(ck)) / math.sqrt(ck) for i in range(n)]
+        best = sorted(range(n), key=lambda i: -sims[i])[:top_k]
+        weights = np.exp([sims[i] for i in best])
+        weights /= weights.sum()
+        for w, i in zip(weights, best):
+            out[:, m] += w * mem_values[:, i]
+            usage[i] += w
+    return out, usage
+
+
+def test_readout_matches_the_naive_loop():
+    from tram_engine.people.paper.deva_memory import readout, similarity, topk_softmax
+
+    rng = np.random.default_rng(5)
+    ck, n, m, cv = 4, 12, 5, 3
+    mk, qk = rng.normal(size=(ck, n)), rng.normal(size=(ck, m))
+    ms, qe = 1 + rng.random((1, n)) * 2, rng.random((ck, m))
+    mv = rng.normal(size=(cv, n))
+    t = lambda a: torch.tensor(a, dtype=torch.float32)
+    affinity, usage = topk_softmax(similarity(t(mk), t(ms), t(qk), t(qe)), top_k=4)
+    expected, expected_usage = naive_readout(mk, ms, mv, qk, qe, top_k=4)
+    assert torch.allclose(readout(affinity, t(mv)), t(expected), atol=1e-5)
+    assert torch.allclose(usage, t(expected_usage), atol=1e-5)
+    assert int((affinity > 0).sum(0).max()) == 4                       # exactly k elements per query
+    # shrinkage and selection matter: without them the answer differs
+    plain, _ = topk_softmax(similarity(t(mk), None, t(qk), None), top_k=4)
+    assert not torch.allclose(readout(plain, t(mv)), t(expected), atol=1e-3)
+
+
+def test_memory_buckets_read_only_the_frames_since_an_object_appeared():
+    from tram_engine.people.paper.deva_memory import MemoryManager, MemorySettings
+
+    rng = np.random.default_rng(6)
+    ck, cv, h, w = 3, 2, 2, 2
+    mem = MemoryManager(MemorySettings(top_k=3, long_term=False), sensory_dim=cv)
+    frames = [{"key": rng.normal(size=(ck, h, w)), "shrink": 1 + rng.random((1, h, w)),
+               "sel": rng.random((ck, h, w)), "values": rng.normal(size=(2, cv, h, w))} for _ in range(3)]
+    t = lambda a: torch.tensor(a, dtype=torch.float32)
+    for k, f in enumerate(frames):                   # object 7 from frame 0, object 9 joins at frame 1
+        objects = [7] if k == 0 else [7, 9]
+        mem.add(t(f["key"]), t(f["shrink"]), t(f["sel"]), t(f["values"][:len(objects)]), objects)
+    assert mem.work.buckets == {0: [7], 1: [9]} and mem.work.size(0) == 12 and mem.work.size(1) == 8
+    qk, qe = rng.normal(size=(ck, h, w)), rng.random((ck, h, w))
+    out = mem.match(t(qk), t(qe))
+    for obj, used, slot in ((7, [0, 1, 2], 0), (9, [1, 2], 1)):
+        keys = np.concatenate([frames[k]["key"].reshape(ck, -1) for k in used], 1)
+        shrink = np.concatenate([frames[k]["shrink"].reshape(1, -1) for k in used], 1)
+        values = np.concatenate([frames[k]["values"][0 if k == 0 else slot].reshape(cv, -1) for k in used], 1)
+        expected, _ = naive_readout(keys, shrink, values, qk.reshape(ck, -1), qe.reshape(ck, -1), top_k=3)
+        assert torch.allclose(out[obj].flatten(1), t(expected), atol=1e-5)
+    mem.purge_except([9])
+    assert mem.work.buckets == {1: [9]} and list(mem.work.value) == [9] and mem.engaged
+
+
+def test_long_term_consolidation_keeps_first_and_last_frames_and_makes_prototypes():
+    """At max_mid_term_frames the middle frames become num_prototypes prototypes: the most used
+    elements' keys, values and shrinkage softmax-mixed over those frames (no top-k)."""
+    from tram_engine.people.paper.deva_memory import MemoryManager, MemorySettings
+
+    rng = np.random.default_rng(7)
+    ck, cv, hw = 3, 2, 4
+    settings = MemorySettings(top_k=3, min_mid_term_frames=2, max_mid_term_frames=4, num_prototypes=3,
+                              max_long_term_elements=100)
+    mem = MemoryManager(settings, sensory_dim=cv)
+    t = lambda a: torch.tensor(a, dtype=torch.float32)
+    frames = [(rng.normal(size=(ck, 2, 2)), 1 + rng.random((1, 2, 2)), rng.random((ck, 2, 2)),
+               rng.normal(size=(1, cv, 2, 2))) for _ in range(4)]
+    for f in frames[:3]:
+        mem.add(*(t(a) for a in f[:3]), t(f[3]), [1])
+        mem.match(t(rng.normal(size=(ck, 2, 2))), t(rng.random((ck, 2, 2))))   # usage counts
+    keys, shrink, sel, values, usage = (x.clone() if torch.is_tensor(x) else {k: v.clone() for k, v in x.items()}
+                                        for x in mem.work.sliced(0, 0, 0))
+    mem.add(*(t(a) for a in frames[3][:3]), t(frames[3][3]), [1])                 # 4 frames: consolidate
+    # candidates: elements [hw, -min*hw + hw) = frames 1 and 2 (frame 3 has no usage yet, frame 0 stays)
+    cand = slice(hw, 3 * hw)
+    chosen = torch.topk(usage[cand], k=3).indices
+    ck_keys, ck_shrink, ck_sel = keys[:, cand], shrink[:, cand], sel[:, cand]
+    sims = torch.stack([torch.stack([-ck_shrink[0, i] * (ck_sel[:, j] * (ck_keys[:, i] - ck_keys[:, j]) ** 2).sum()
+                                     / math.sqrt(ck) for j in chosen]) for i in range(2 * hw)])
+    weights = torch.softmax(sims, dim=0)
+    assert torch.allclose(mem.long.key[0], ck_keys[:, chosen])
+    assert torch.allclose(mem.long.value[1], values[1][:, cand] @ weights, atol=1e-5)
+    assert torch.allclose(mem.long.shrinkage[0], ck_shrink @ weights, atol=1e-5)
+    kept = torch.cat([keys[:, :hw], t(frames[3][0]).flatten(1)], 1)               # first frame and the newest
+    assert torch.allclose(mem.work.key[0], kept) and mem.work.value[1].shape == (cv, 2 * hw)
+    # reading now sees prototypes and working memory together
+    assert mem.match(t(rng.normal(size=(ck, 2, 2))), t(rng.random((ck, 2, 2))))[1].shape == (cv, 2, 2)
+
+
+def test_obsolete_prototypes_go_least_used_first():
+    from tram_engine.people.paper.deva_memory import KeyValueStore
+
+    store = KeyValueStore(keep_selection=False)
+    store.add(torch.arange(6.0)[None], {3: torch.arange(6.0)[None] * 10}, torch.ones(1, 6), None, bucket=0)
+    store.update_usage(0, torch.tensor([5.0, 1.0, 4.0, 0.5, 3.0, 2.0]))
+    store.remove_obsolete(0, max_size=4)
+    assert store.key[0].tolist() == [[0.0, 2.0, 4.0, 5.0]] and store.value[3].tolist() == [[0.0, 20.0, 40.0, 50.0]]
