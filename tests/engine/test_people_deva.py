@@ -6,6 +6,7 @@ storage (tests/helpers/checkpoints.py); everything that runs uses DevaConfig.tin
 """
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from helpers.checkpoints import manifest, state_dict_from_manifest, write_checkpoint
+from tram_engine.people.paper import deva
 from tram_engine.models.checkpoint import CheckpointError, build_on_meta, check_checkpoint, module_shapes
 from tram_engine.people.paper.deva import DevaConfig, DevaNetwork, aggregate, gated_update, load_deva
 
@@ -275,3 +277,220 @@ def test_obsolete_prototypes_go_least_used_first():
     store.update_usage(0, torch.tensor([5.0, 1.0, 4.0, 0.5, 3.0, 2.0]))
     store.remove_obsolete(0, max_size=4)
     assert store.key[0].tolist() == [[0.0, 2.0, 4.0, 5.0]] and store.value[3].tolist() == [[0.0, 20.0, 40.0, 50.0]]
+
+
+# --- the semi-online tracker ---------------------------------------------------------------------------------
+
+def tiny_tracker(net, **overrides):
+    """DEVA at 48 px (shorter side) with memory sized for it: 3x5 tokens a frame."""
+    from tram_engine.people.paper.deva_memory import MemorySettings
+    from tram_engine.people.paper.deva_track import DevaSettings, DevaTracker
+
+    memory = MemorySettings(top_k=5, min_mid_term_frames=2, max_mid_term_frames=3, num_prototypes=8)
+    return DevaTracker(net, settings=DevaSettings(**{"size": 48, "memory": memory, **overrides}))
+
+
+def identity_alignment(tracker):
+    """Stand-in for the network's projection inside the vote: each detection lands where it was, so
+    the consensus can be worked out by hand."""
+    def align(source, target):
+        masks = torch.stack([tracker._pad(source.mask) == k + 1 for k in range(source.segments)]).float()
+        return torch.cat([1 - masks.amax(0, keepdim=True), masks])
+    tracker._align = align
+
+
+def square_clip(frames, start_detecting=0, size=(60, 90), side=20, speed=2):
+    H, W = size
+    for i in range(frames):
+        rgb = np.full((H, W, 3), 30, np.uint8)
+        x = 10 + speed * i
+        rgb[20:20 + side, x:x + side] = (220, 40, 40)
+        mask = np.zeros((1, H, W), bool)
+        mask[0, 20:20 + side, x:x + side] = True
+        scores = np.array([0.9])
+        if i < start_detecting:
+            mask, scores = mask[:0], scores[:0]
+        yield i, rgb, mask, scores
+
+
+def run(tracker, clip):
+    """Every frame's final label maps, in the order they come out (step's, then finish's)."""
+    out = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)        # frames before the first detection
+        for i, rgb, masks, scores in clip:
+            out += tracker.step(i, rgb, masks, scores)
+        out += tracker.finish()
+    return out
+
+
+def test_paint_detections_largest_first_so_small_masks_win():
+    from tram_engine.people.paper.deva_track import paint_detections
+
+    masks = np.zeros((3, 40, 40), bool)
+    masks[0, 10:20, 10:20] = True                 # small, listed first
+    masks[1, 0:30, 0:30] = True                   # large, covers the small one
+    masks[2, 39, 39] = True                       # one pixel: gone at half size
+    label, count = paint_detections(masks, (20, 20))
+    assert count == 2
+    assert label[7, 7] == 2 and label[2, 2] == 1 and label[19, 19] == 0     # large = 1, small on top = 2
+    assert int((label == 2).sum()) == 25
+
+
+def test_consensus_programme_against_brute_force():
+    from itertools import combinations
+
+    from tram_engine.people.paper.deva_track import select_segments
+
+    # a path a-b-c: {b} (2 * 1.5 - 1 = 2.0) beats {a, c} (0.2 + 0.8); d has no partner (weight -1)
+    iou = np.zeros((4, 4), np.float32)
+    iou[0, 1] = iou[1, 0] = 0.6
+    iou[1, 2] = iou[2, 1] = 0.9
+    assert select_segments(iou, iou > 0.49) == [False, True, False, False]
+    rng = np.random.default_rng(8)
+    for _ in range(30):
+        n = 7
+        iou = np.where(rng.random((n, n)) < 0.3, rng.uniform(0.5, 1.0, (n, n)), 0).astype(np.float32)
+        iou = np.triu(iou, 1)
+        iou = iou + iou.T
+        conflict = iou > 0.49
+        weight = 2 * iou.sum(0) - 1
+        best = max((sum(weight[list(c)]) for r in range(n + 1) for c in combinations(range(n), r)
+                    if not any(conflict[i, j] for i in c for j in c)), default=0.0)
+        chosen = select_segments(iou, conflict)
+        picked = [i for i in range(n) if chosen[i]]
+        assert not any(conflict[i, j] for i in picked for j in picked)
+        assert math.isclose(max(sum(weight[picked]), 0.0), best, abs_tol=1e-5)
+
+
+def test_vote_keeps_the_best_supported_projection_and_drops_a_lone_detection(tiny_net):
+    """Frames 0-2: the square moves 2 px a frame; frame 1 also has a spurious blob. With projections
+    that keep masks in place, square 1 has the most support (IoU 0.82 with both others; squares 0
+    and 2 share only 0.67) and wins; the blob, seen once, has weight -1 and is dropped."""
+    tracker = tiny_tracker(tiny_net, size=-1)
+    identity_alignment(tracker)
+    clip = list(square_clip(3))
+    blob = np.zeros((1, 60, 90), bool)
+    blob[45:55, 70:85] = True
+    i, rgb, masks, scores = clip[1]
+    clip[1] = (i, rgb, np.concatenate([masks, blob]), np.array([0.9, 0.95]))
+    out = run(tracker, clip)
+    from tram_engine.people.paper.deva_track import segment_boxes
+
+    assert [k for k, _ in out] == [0, 1, 2]
+    boxes = segment_boxes(out[0][1])
+    assert list(boxes) == [1] and boxes[1].tolist() == [12.0, 20.0, 31.0, 39.0]      # frame 1's square
+    assert len(tracker.objects) == 1
+
+
+def test_merge_matches_by_iou_adds_new_objects_and_counts_misses(tiny_net):
+    from tram_engine.people.paper.deva_track import _Object
+
+    tracker = tiny_tracker(tiny_net, max_missed_detection_count=1)
+    tracker.objects = [_Object(1), _Object(2)]
+    tracker.created = 2
+    forward = torch.zeros(16, 16, dtype=torch.int64)
+    forward[0:8, 0:8] = 1                          # track 1; track 2 has vanished (empty)
+    new = torch.zeros(16, 16, dtype=torch.int64)
+    new[0:8, 1:8] = 1                              # IoU 56 / 64 with track 1
+    new[10:14, 10:16] = 2                          # nowhere tracked: a new object
+    merged = tracker._merge(forward, new, [1, 2])
+    assert [o.id for o in tracker.objects] == [1, 2, 3] and [o.missed for o in tracker.objects] == [0, 1, 0]
+    assert int(merged[0].sum()) == 64 and int(merged[1].sum()) == 0 and int(merged[2].sum()) == 24
+    tracker.objects[1].missed = 2                  # a second miss in a row: deleted
+    kept = tracker._drop_missing(merged)
+    assert [o.id for o in tracker.objects] == [1, 3] and kept.shape == (2, 16, 16)
+    # at the object limit, new segments are refused
+    tracker.settings = type(tracker.settings)(max_num_objects=2)
+    with pytest.warns(RuntimeWarning, match="more than 2 objects"):
+        tracker._merge(forward, new, [2])
+    assert [o.id for o in tracker.objects] == [1, 3]
+
+
+def test_moving_square_end_to_end_with_random_weights(tiny_net):
+    """Plumbing on 12 frames, detections from frame 5: frames 0-4 stay empty, the object appears at
+    detection frame 5 (the vote over 5-7 picks frame 6's square, as above), every frame comes out
+    once and in order at the source size, with output lagging by the voting window."""
+    from tram_engine.people.paper.deva_track import segment_boxes
+
+    tracker = tiny_tracker(tiny_net)
+    identity_alignment(tracker)
+    lags = []
+    out = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for i, rgb, masks, scores in square_clip(12, start_detecting=5):
+            done = tracker.step(i, rgb, masks, scores)
+            lags += [i - k for k, _ in done]
+            out += done
+        out += tracker.finish()
+    assert [k for k, _ in out] == list(range(12))
+    assert max(lags) == 2 and [k for k, _ in out[-2:]] == [10, 11]        # 10-11 wait for a vote, then flush
+    assert all(label.shape == (60, 90) and label.dtype == np.uint16 for _, label in out)
+    assert all(not label.any() for _, label in out[:5])
+    # frame 6's square (x 22-41; frame 5's is 20-39), within a pixel of the 48 px round trip
+    assert np.abs(segment_boxes(out[5][1])[1] - [22, 20, 41, 39]).max() <= 1
+    assert all(set(np.unique(label)) <= {0, 1} for _, label in out)
+    assert len(tracker.buffer) == 0 and not tracker.cache
+    # memory stayed bounded: working memory <= max_mid_term_frames frames, the rest as prototypes
+    frame_tokens = tracker.memory.frame_tokens
+    assert tracker.memory.work.size(0) < 3 * frame_tokens
+
+
+def test_no_detections_gives_empty_label_maps_and_order_is_enforced(tiny_net):
+    tracker = tiny_tracker(tiny_net)
+    out = run(tracker, square_clip(7, start_detecting=99))
+    assert [k for k, _ in out] == list(range(7)) and not any(label.any() for _, label in out)
+    assert tracker.objects == []
+    with pytest.raises(ValueError, match="in order"):
+        tracker.step(9, np.zeros((60, 90, 3), np.uint8), np.zeros((0, 60, 90), bool), np.zeros(0))
+
+
+def test_tracker_loads_the_released_layout(tmp_path):
+    from tram_engine.people.paper.deva_track import DevaTracker
+
+    state = state_dict_from_manifest("deva_propagation")
+    path = write_checkpoint(tmp_path / "DEVA-propagation.pth", state, None)
+    tracker = DevaTracker.from_checkpoint(path)
+    assert torch.equal(tracker.network.state_dict()["key_proj.d_proj.weight"], state["key_proj.d_proj.weight"])
+    assert tracker.settings.detection_every == 5 and tracker.settings.memory.top_k == 30
+    assert deva.DevaTracker is DevaTracker
+
+
+# --- TRAM's association --------------------------------------------------------------------------------------
+
+def test_association_by_hand():
+    """IoU of [10,10,50,90] with [12,8,52,92]: 38*80 / (3200 + 3360 - 3040) = 0.864."""
+    from tram_engine.people.paper.deva_track import associate, box_iou
+
+    assert box_iou(np.array([[12, 8, 52, 92]]), np.array([[10, 10, 50, 90]]))[0, 0] == pytest.approx(3040 / 3520)
+    person, far = [10, 10, 50, 90], [100, 100, 150, 200]
+    dets = [np.array([[12, 8, 52, 92, 0.9], [100, 100, 150, 200, 0.95]]),
+            np.array([[11, 10, 51, 90, 0.4], [14, 10, 54, 90, 0.9]]),     # best IoU (0.95) scores 0.4: no
+            np.array([[30, 10, 70, 90, 0.9]]),                            # IoU 1/3
+            np.array([[12, 8, 52, 92, 0.9], [100, 100, 150, 200, 0.95]]),
+            np.zeros((0, 5))]
+    tracks = [{1: person}, {1: person}, {1: person}, {2: far}, {1: person, 2: far}]
+    out = associate(tracks, dets)
+    flags1, boxes1 = out[1]
+    flags2, boxes2 = out[2]
+    assert flags1.tolist() == [True, False, False, False, False]
+    assert flags2.tolist() == [False, False, False, True, False]
+    assert boxes1[0].tolist() == pytest.approx([12, 8, 52, 92, 0.9]) and not boxes1[1:].any()
+    assert boxes2[3].tolist() == pytest.approx([100, 100, 150, 200, 0.95]) and not boxes2[[0, 1, 2, 4]].any()
+    with pytest.raises(ValueError, match="frames"):
+        associate(tracks, dets[:4])
+
+
+def test_association_of_tracked_label_maps(tiny_net):
+    """From label maps to det flags: the tracked square matches a hand-made ViTDet box where it is,
+    and not a box beside it or one scored 0.5."""
+    from tram_engine.people.paper.deva_track import associate, segment_boxes
+
+    label = np.zeros((60, 90), np.uint16)
+    label[20:40, 10:30] = 1
+    boxes = [segment_boxes(label), segment_boxes(label), segment_boxes(label)]
+    assert boxes[0][1].tolist() == [10.0, 20.0, 29.0, 39.0]
+    dets = [np.array([[10, 20, 30, 40, 0.85]]), np.array([[40, 20, 60, 40, 0.99]]), np.array([[10, 20, 30, 40, 0.5]])]
+    flags, det_boxes = associate(boxes, dets)[1]
+    assert flags.tolist() == [True, False, False] and det_boxes[0, 4] == pytest.approx(0.85)
