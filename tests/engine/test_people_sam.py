@@ -175,6 +175,10 @@ def naive_attention(attn, q, k, v, heads):
     return lin(attn.out_proj, out)
 
 
+def gelu(x):
+    return 0.5 * x * (1 + torch.erf(x / math.sqrt(2)))
+
+
 def naive_decoder(decoder, image, image_pe, sparse, dense, heads):
     """The mask decoder for one prompt, from the description in the SAM paper's appendix: output
     tokens [IoU, 4 masks] + prompt tokens; per layer self-attention (no PE and no residual in the
@@ -208,7 +212,12 @@ def naive_decoder(decoder, image, image_pe, sparse, dense, heads):
     final = decoder.transformer
     tokens = norm(tokens + naive_attention(final.final_attn_token_to_image, tokens + prompt, img + pos, img, heads),
                   final.norm_final_attn)
-    up = decoder.output_upscaling(img.T.reshape(1, C, h, w))[0]
+    conv1, norm2d, _, conv2, _ = decoder.output_upscaling
+    up = torch.nn.functional.conv_transpose2d(img.T.reshape(1, C, h, w), conv1.weight, conv1.bias, stride=2)
+    mean = up.mean(1, keepdim=True)
+    up = (up - mean) / torch.sqrt(((up - mean) ** 2).mean(1, keepdim=True) + 1e-6)
+    up = gelu(up * norm2d.weight[:, None, None] + norm2d.bias[:, None, None])
+    up = gelu(torch.nn.functional.conv_transpose2d(up, conv2.weight, conv2.bias, stride=2))[0]
     masks = torch.stack([mlp(tokens[1 + i], list(decoder.output_hypernetworks_mlps[i].layers), torch.relu)
                          @ up.reshape(up.shape[0], -1) for i in range(4)]).reshape(4, *up.shape[1:])
     return masks, mlp(tokens[0], list(decoder.iou_prediction_head.layers), torch.relu)
@@ -272,6 +281,17 @@ def test_segment_is_the_predictor_pipeline_at_the_source_size():
     expected = torch.nn.functional.interpolate(up, (30, 50), mode="bilinear", align_corners=False)[:, 0] > 0
     np.testing.assert_array_equal(masks, expected.numpy())
     assert 0 < masks.mean() < 1
+
+
+def test_boxes_are_scaled_per_axis_into_the_resized_frame():
+    model = tiny_model(11)
+    seen = []
+    low_res_masks = model.low_res_masks
+    model.low_res_masks = lambda embedding, boxes: seen.append(boxes) or low_res_masks(embedding, boxes)
+    rgb = np.zeros((7, 50, 3), np.uint8)         # resized to 7 x 48: x scaled by 0.96, y by 1
+    boxes = np.array([[10, 1, 40, 6], [0, 0, 50, 7]], np.float32)
+    assert SamSegmenter(model).segment(rgb, boxes).shape == (2, 7, 50)
+    np.testing.assert_allclose(seen[0].numpy(), boxes * np.array([0.96, 1, 0.96, 1], np.float32), rtol=1e-6)
 
 
 def test_segment_handles_no_boxes_bad_input_and_bf16():
