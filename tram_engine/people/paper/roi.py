@@ -7,7 +7,8 @@ arithmetic with tensor operations (no per-box Python loops):
   than the threshold. That rule is a triangular system, keep[j] = not any(keep[i] and
   iou[i, j] > t for i < j); starting from "all kept" and re-applying it reaches its unique
   solution (each pass fixes at least one more leading entry, usually far more), so the result is
-  exactly torchvision's.
+  exactly torchvision's. Batched NMS offsets each group's boxes apart as torchvision does on
+  CUDA, or runs one NMS per group when there are many boxes.
 * ROIAlign samples each output bin on a grid of ceil(roi size / bins) points per axis
   (sampling_ratio 0) with torchvision's bilinear rule (zero outside [-1, size], clamped inside,
   the last row/column repeated) and averages them. Every sample of every ROI is one row of a flat
