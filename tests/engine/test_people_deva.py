@@ -446,6 +446,19 @@ def test_no_detections_gives_empty_label_maps_and_order_is_enforced(tiny_net):
         tracker.step(9, np.zeros((60, 90, 3), np.uint8), np.zeros((0, 60, 90), bool), np.zeros(0))
 
 
+def test_reduced_precision_runs_under_autocast(tiny_net):
+    """bf16 autocast (as TRAM's amp on CUDA): the network in bf16, logits, aggregation and memory in float32."""
+    from tram_engine.people.paper.deva_track import DevaTracker
+
+    tracker = tiny_tracker(tiny_net)
+    tracker = DevaTracker(tiny_net, settings=tracker.settings, precision="bf16")
+    out = run(tracker, square_clip(4))
+    assert [k for k, _ in out] == [0, 1, 2, 3] and all(label.dtype == np.uint16 for _, label in out)
+    assert tracker.memory.work.key[0].dtype == torch.float32
+    with pytest.raises(ValueError, match="precision"):
+        DevaTracker(tiny_net, precision="int8")
+
+
 def test_tracker_loads_the_released_layout(tmp_path):
     from tram_engine.people.paper.deva_track import DevaTracker
 

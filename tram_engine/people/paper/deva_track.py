@@ -206,7 +206,11 @@ class DevaTracker:
         """DEVA's match-and-merge: each consensus segment (in order) takes the first unmatched track
         with IoU > 0.5, or becomes a new object; everything is painted largest first (a matched pair
         by its union). A track that is not matched keeps its propagated mask; an empty one counts a
-        miss. Returns the one-hot masks (N', Hp, Wp) in the objects' order (new objects last)."""
+        miss. Returns the one-hot masks (N', Hp, Wp) in the objects' order (new objects last).
+
+        The object cap counts the objects tracked now, as DEVA's later sources do; an earlier DEVA
+        counted every object ever created. Which of the two TRAM's pin (3911986) has is not in the
+        sources we could read; they differ only once 50 objects have come and gone."""
         ours = [forward == k + 1 for k in range(len(self.objects))]
         new = [new_mask == seg for seg in segments]
         limit = self.settings.max_num_objects
