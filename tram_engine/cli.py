@@ -164,9 +164,9 @@ def _cmd_reconstruct(args) -> int:
     options = ReconstructOptions(backend=args.backend, start=args.start, end=args.end or None, focal=args.focal,
                                  height=args.height, device=args.device, precision=args.precision,
                                  depth_model=args.depth_model, camera_backend=args.camera_backend,
-                                 body_backend=args.body_backend, models=args.models,
-                                 cache_dir=args.cache, people=args.people, max_people=args.max_people,
-                                 frames=args.frames)
+                                 body_backend=args.body_backend, people_backend=args.people_backend,
+                                 models=args.models, cache_dir=args.cache, people=args.people,
+                                 max_people=args.max_people, frames=args.frames)
     try:
         result = reconstruct(video, output, options, reporter=reporter)
     except NoPersonError as exc:
@@ -216,7 +216,7 @@ def _cmd_batch(args) -> int:
     for dest, default in defaults.items():
         if getattr(args, dest) != default:
             forwarded += [f"--{dest.replace('_', '-')}", str(getattr(args, dest))]
-    paper = "paper" in (args.backend, args.camera_backend, args.body_backend)
+    paper = "paper" in (args.backend, args.camera_backend, args.body_backend, args.people_backend)
     options = BatchOptions(out=Path(args.out), reconstruct_args=forwarded, blend=args.blend, fbx=args.fbx,
                            no_retry=args.no_retry, jobs=args.jobs, ray=ray, gpu=paper and args.device != "cpu",
                            device=args.device)
@@ -367,6 +367,9 @@ def _add_reconstruct_options(p: argparse.ArgumentParser) -> argparse.ArgumentPar
                    help="override --backend for the camera stage (e.g. --backend paper --camera-backend lite: "
                         "VIMO and depth with the CPU-friendly COLMAP camera)")
     p.add_argument("--body-backend", choices=("lite", "paper"), help="override --backend for the body stage")
+    p.add_argument("--people-backend", choices=("lite", "paper"),
+                   help="override --backend for the people stage (paper: TRAM's ViTDet, SAM and DEVA; "
+                        "needs the paper body stage)")
     p.add_argument("--start", type=int, default=0, help="first video frame (0-based)")
     p.add_argument("--end", type=int, default=0, help="end frame, exclusive; 0 = to the end")
     p.add_argument("--focal", type=float, help="focal length in pixels, when known")
@@ -493,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
     models_sub = p.add_subparsers(dest="models_command", metavar="SUBCOMMAND")
     check = models_sub.add_parser("check", help="compare a checkpoint file's keys and shapes with our modules")
     check.add_argument("file")
-    check.add_argument("--model", required=True, help="vimo, droid, zoedepth or depth-anything-v2-metric-small")
+    check.add_argument("--model", required=True,
+                       help="vimo, droid, zoedepth, depth-anything-v2-metric-small, vitdet, sam or deva")
     check.add_argument("--json", action="store_true")
     check.set_defaults(func=_cmd_models_check)
 

@@ -27,6 +27,8 @@ from .camera.gravity import rotation_between
 from .contract import CameraTrack, Result, Source, save_result
 from .people import detect_people, load_people, save_people, select_people
 from .people.lite import BACKEND as PEOPLE_BACKEND
+from .people.paper.stage import BACKEND as PAPER_PEOPLE_BACKEND
+from .people.paper.stage import MODEL_FILES as PAPER_PEOPLE_FILES
 from .progress import NullReporter
 from .video import open_frames
 from .world import compose_person, floor_height_from_feet, shift_result_vertically
@@ -59,6 +61,7 @@ class ReconstructOptions:
     depth_model: str = "zoedepth"    # paper metric scale: a tram_engine.depth model, or "none" (scale from people)
     camera_backend: str | None = None   # per-stage override of `backend` (e.g. VIMO with the lite camera)
     body_backend: str | None = None
+    people_backend: str | None = None
     models: str | None = None
     cache_dir: str | None = None
     min_detected_fraction: float = 0.2   # of the main person's frames
@@ -66,6 +69,8 @@ class ReconstructOptions:
     max_people: int = 8              # beyond it the most prominent, with a warning
 
     def stage_backend(self, stage: str) -> str:
+        if stage == "people":    # TRAM's people stage is opt-in until it is complete
+            return self.people_backend or "lite"
         return {"camera": self.camera_backend, "body": self.body_backend}.get(stage) or self.backend
 
 
@@ -104,10 +109,14 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
                 reporter=None) -> Result:
     options = options or ReconstructOptions()
     reporter = reporter or NullReporter()
-    for name in (options.backend, options.camera_backend, options.body_backend):
+    for name in (options.backend, options.people_backend, options.camera_backend, options.body_backend):
         if name is not None and name not in BACKENDS:
             raise ValueError(f"backend {name!r} is not known (available: {', '.join(BACKENDS)})")
     camera_backend, body_backend = options.stage_backend("camera"), options.stage_backend("body")
+    people_backend = options.stage_backend("people")
+    if people_backend == "paper" and body_backend == "lite":
+        raise ValueError("the lite body fit needs BlazePose's landmarks, which TRAM's people stage does not give: "
+                         "use --body-backend paper, or --people-backend lite")
     paper_files = _paper_files(options)
     video = Path(video)
     source = open_frames(video, mode=options.frames)
@@ -124,14 +133,20 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     total = end - start
 
     # Every person is tracked and cached; which of them are reconstructed is chosen after.
-    people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, PEOPLE_BACKEND,
+    people_key = (PEOPLE_BACKEND,) if people_backend == "lite" else (
+        PAPER_PEOPLE_BACKEND, *(_file_fingerprint(paper_files[name]) for name in PAPER_PEOPLE_FILES), options.precision)
+    people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, *people_key,
                                                 *(("frames", options.frames),) if options.frames != "decoded" else ()))
     if people_stage.done:
         people = load_people(people_stage.dir / "people.npz")
     else:
         folder = people_stage.begin()
-        people = detect_people((img for _, img in source.frames(start, end)), folder, (W, H), start=start,
-                               reporter=reporter, total=total, fps=source.fps or 30.0)
+        frames = (img for _, img in source.frames(start, end))
+        if people_backend == "paper":
+            people = _paper_people(frames, folder, (W, H), start, total, paper_files, options, reporter)
+        else:
+            people = detect_people(frames, folder, (W, H), start=start, reporter=reporter, total=total,
+                                   fps=source.fps or 30.0)
         save_people(people, folder / "people.npz")
         people_stage.finish()
     tracks, selection_warnings = select_people(people.tracks, options.people, options.max_people)
@@ -200,7 +215,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     result = compose_world(camera, bodies, source, video, (start, end), options)
     result.warnings += selection_warnings
     result.extra["people"] = {"tracked": len(people.tracks), "reconstructed": track_ids, **people.stats}
-    _say_what_is_implausible(result, {t.track_id: smpl_keypoints(t) for t in tracks})
+    # TRAM's people stage gives boxes and masks, no 2D keypoints to judge a reprojection by.
+    _say_what_is_implausible(result, {t.track_id: smpl_keypoints(t) for t in tracks if t.landmarks[..., 2].any()})
     save_result(result, result_path)
     reporter.progress("world", 1, 1, "done")
     return result
@@ -370,12 +386,18 @@ def _paper_files(options: ReconstructOptions) -> dict:
     from .depth.backends import DEPTH_MODELS
 
     camera, body = options.stage_backend("camera") == "paper", options.stage_backend("body") == "paper"
-    if not (camera or body):
+    people = options.stage_backend("people") == "paper"
+    if not (camera or body or people):
         return {}
     root = _models_root(options)
     files = {"vimo": root / "vimo_checkpoint.pth.tar", "smpl": root / "smpl" / "SMPL_NEUTRAL.pkl", "depth": None,
-             "droid": root / "droid.pth"}
+             "droid": root / "droid.pth", **{name: root / file for name, file in PAPER_PEOPLE_FILES.items()}}
     missing = []
+    if people:
+        sources = {"vitdet": "detectron2's ViTDet COCO zoo", "sam": "Segment Anything's ViT-H release",
+                   "deva": "DEVA's release v1.0"}
+        missing += [f"{name}'s weights at {files[name]} ({sources[name]})" for name in PAPER_PEOPLE_FILES
+                    if not files[name].is_file()]
     if camera and not files["droid"].is_file():
         missing.append(f"DROID-SLAM's weights at {files['droid']} (TRAM release data/pretrain/droid.pth)")
     if body and not files["vimo"].is_file():
@@ -412,6 +434,17 @@ def _scale_backend(source: str) -> str:
     if source.startswith("depth:"):
         return "paper:" + source.split(":", 1)[1]
     return "lite:people" if source != "none" else "none"
+
+
+def _paper_people(frames, folder: Path, size: tuple, start: int, total: int, files: dict, options, reporter):
+    """TRAM's detector, segmenter and tracker (--people-backend paper)."""
+    from .body.paper import resolve_device
+    from .people.paper.stage import detect_people_paper, load_people_models
+
+    reporter.progress("people", 0, total, "loading ViTDet, SAM and DEVA")
+    models = load_people_models({name: files[name] for name in PAPER_PEOPLE_FILES},
+                                device=str(resolve_device(options.device)), precision=options.precision)
+    return detect_people_paper(frames, folder, size, models, start=start, reporter=reporter, total=total)
 
 
 def _depth_scale(camera, source, start, end, people, options, reporter) -> None:

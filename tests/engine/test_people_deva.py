@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from helpers.checkpoints import manifest, state_dict_from_manifest, write_checkpoint
+from helpers.deva import identity_alignment, tiny_tracker
 from tram_engine.people.paper import deva
 from tram_engine.models.checkpoint import CheckpointError, build_on_meta, check_checkpoint, module_shapes
 from tram_engine.people.paper.deva import DevaConfig, DevaNetwork, aggregate, gated_update, load_deva
@@ -280,24 +281,6 @@ def test_obsolete_prototypes_go_least_used_first():
 
 
 # --- the semi-online tracker ---------------------------------------------------------------------------------
-
-def tiny_tracker(net, **overrides):
-    """DEVA at 48 px (shorter side) with memory sized for it: 3x5 tokens a frame."""
-    from tram_engine.people.paper.deva_memory import MemorySettings
-    from tram_engine.people.paper.deva_track import DevaSettings, DevaTracker
-
-    memory = MemorySettings(top_k=5, min_mid_term_frames=2, max_mid_term_frames=3, num_prototypes=8)
-    return DevaTracker(net, settings=DevaSettings(**{"size": 48, "memory": memory, **overrides}))
-
-
-def identity_alignment(tracker):
-    """Stand-in for the network's projection inside the vote: each detection lands where it was, so
-    the consensus can be worked out by hand."""
-    def align(source, target):
-        masks = torch.stack([tracker._pad(source.mask) == k + 1 for k in range(source.segments)]).float()
-        return torch.cat([1 - masks.amax(0, keepdim=True), masks])
-    tracker._align = align
-
 
 def square_clip(frames, start_detecting=0, size=(60, 90), side=20, speed=2):
     H, W = size
