@@ -1,9 +1,13 @@
 """Several people per frame with BlazePose (mediapipe Tasks API PoseLandmarker, offline bundle).
 
-Three passes, because the detector squeezes the whole frame into 224x224 and misses small people:
+Passes, because BlazePose's detector squeezes the whole frame into 224x224, leans on the face and
+merges overlapping people, so it misses small people, people seen from behind and people in a group:
   full   VIDEO mode on the whole frame (its landmark model follows a pose between frames);
+  finder a whole-frame person finder (tram_engine.people.finders, e.g. MoveNet) for the people the
+         full pass did not find: BlazePose's landmark model on an ROI aligned from the finder's
+         keypoints (RoiPose: no face needed), else a seeded crop around the finder's box;
   seeded IMAGE mode on a square crop around where a tracked person is predicted to be, for each
-         track the full pass did not find this frame (keeps small or turning people);
+         track not found otherwise (keeps small or turning people);
   scan   IMAGE mode on overlapping square tiles every `scan_every` frames (finds small newcomers).
 Poses that describe the same body (duplicates from overlapping passes) are merged, best first.
 """
@@ -68,6 +72,26 @@ def same_body(a: Detection, b: Detection) -> bool:
     return float(box_iou(a.box, b.box)[0, 0]) > 0.7
 
 
+COCO_IN_BLAZEPOSE = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)   # the 17 COCO keypoints
+
+
+def found_already(person, dets: list[Detection]) -> bool:
+    """A finder's person is one of the poses: their shared keypoints within 15% of the body's height
+    (the boxes alone confuse two boxers in a clinch), else boxes overlapping at IoU > 0.5."""
+    for d in dets:
+        if person.keypoints is not None:
+            coco = d.landmarks[list(COCO_IN_BLAZEPOSE)]
+            both = (person.keypoints[:, 2] > 0.3) & (coco[:, 2] > VISIBLE)
+            if both.sum() >= 4:
+                dist = np.linalg.norm(person.keypoints[both, :2] - coco[both, :2], axis=1)
+                if float(np.median(dist)) < 0.15 * max(d.box[3] - d.box[1], 1.0):
+                    return True
+                continue
+        if float(box_iou(person.box, d.box)[0, 0]) > 0.5:
+            return True
+    return False
+
+
 def merge_duplicates(dets: list[Detection]) -> list[Detection]:
     """Best-scoring first; a pose of a body already kept is dropped."""
     kept: list[Detection] = []
@@ -92,7 +116,9 @@ class MultiPoseDetector:
     """Poses of every person in each frame, in work pixels. Call `detect` once per frame, in order."""
 
     def __init__(self, image_size: tuple, fps: float, max_poses: int = 6, scan_every: int = 10,
-                 max_seeded: int = 4, cache_dir=None):
+                 max_seeded: int = 4, cache_dir=None, finder=None, roi_pose=None):
+        """finder: a callable rgb -> [PersonBox] (tram_engine.people.finders); roi_pose: a
+        tram_engine.people.finders.RoiPose for the people it finds (else they seed crops)."""
         mp = import_mediapipe()
         from mediapipe.tasks.python import BaseOptions, vision
 
@@ -103,6 +129,7 @@ class MultiPoseDetector:
         self.fps = float(fps or 30.0)
         self.scan_every = scan_every
         self.max_seeded = max_seeded
+        self.finder, self.roi_pose = finder, roi_pose
         bundle = str(pose_bundle(cache_dir))
 
         def make(mode, poses):
@@ -117,7 +144,7 @@ class MultiPoseDetector:
         self._crop_landmarkers: dict[int, object] = {}    # made on first use (about 0.5 s each)
         self._tiles = square_tiles(*self.work_size)
         self._count = 0
-        self.passes = {"full": 0, "seeded": 0, "scan": 0}
+        self.passes = {"full": 0, "finder": 0, "roi": 0, "seeded": 0, "scan": 0}
 
     def close(self):
         for landmarker in (self._full, *self._crop_landmarkers.values()):
@@ -162,6 +189,18 @@ class MultiPoseDetector:
         self.passes[source] += 1
         return self._poses(landmarker.detect(self._image(rgb[y:y + h, x:x + w])), x, y, w, h, source)
 
+    def _roi(self, rgb, person) -> Detection | None:
+        if self.roi_pose is None:
+            return None
+        from .finders import roi_from_keypoints
+
+        self.passes["roi"] += 1
+        found = self.roi_pose(rgb, roi_from_keypoints(person))
+        if found is None:
+            return None
+        landmarks, world, mask, _ = found
+        return Detection(landmarks, world, mask, "finder")
+
     def detect(self, rgb: np.ndarray, predicted: list[np.ndarray] = ()) -> list[Detection]:
         """rgb: the work image. predicted: boxes (work pixels) where tracked people should be."""
         W, H = self.work_size
@@ -169,8 +208,24 @@ class MultiPoseDetector:
         self._count += 1
         self.passes["full"] += 1
         dets = self._poses(self._full.detect_for_video(self._image(rgb), timestamp), 0, 0, W, H, "full")
+        seeds = list(predicted)
         seeded = 0
-        for box in predicted:
+        if self.finder is not None:
+            self.passes["finder"] += 1
+            people = self.finder(rgb)
+            # A finder's box is this frame's evidence: it replaces the prediction of the same person.
+            boxes = np.array([p.box for p in people]).reshape(-1, 4)
+            seeds = [b for b in seeds if not len(boxes) or box_iou(b, boxes).max() <= 0.3]
+            for person in people:
+                if seeded >= self.max_seeded or found_already(person, dets):
+                    continue
+                pose = self._roi(rgb, person)
+                if pose is not None:
+                    dets.append(pose)
+                    seeded += 1
+                else:
+                    seeds.insert(0, person.box)
+        for box in seeds:
             if seeded >= self.max_seeded:
                 break
             if dets and box_iou(box, np.array([d.box for d in dets])).max() > 0.3:
