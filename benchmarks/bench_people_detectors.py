@@ -9,7 +9,7 @@ Found = min(people found, visible) / visible, averaged over the sampled frames (
 visible number is shown in the mean count, not rewarded). Not a test.
 
     .venv/bin/python benchmarks/bench_people_detectors.py [--frames 150 --every 5]
-        [--finders movenet@256,movenet@320,movenet@640,nanodet,centernet] [--stage blazepose,movenet]
+        [--finders movenet@256,movenet@320,movenet@640,nanodet,centernet] [--stage blazepose,movenet,movenet/3]
 """
 
 from __future__ import annotations
@@ -74,15 +74,19 @@ def run_finder(spec: str, frames: list) -> tuple[list[int], float, float]:
     return counts, wall / len(frames) * 1000, cpu / len(frames) * 1000
 
 
-def run_stage(detector: str, clip: Path, end: int, sampled: list[int]):
+def run_stage(spec: str, clip: Path, end: int, sampled: list[int]):
+    """spec: a detector setting, optionally /k for the finder every k frames (movenet/3)."""
     from tram_engine.people import detect_people
+
+    detector, _, every = spec.partition("/")
 
     fps = cv2.VideoCapture(str(clip)).get(cv2.CAP_PROP_FPS) or 30.0
     frames = list(work_frames(clip, end))
     H, W = frames[0].shape[:2]
     with tempfile.TemporaryDirectory() as tmp:
         t, c = time.perf_counter(), time.process_time()
-        people = detect_people(iter(frames), tmp, (W, H), total=len(frames), fps=fps, detector=detector)
+        people = detect_people(iter(frames), tmp, (W, H), total=len(frames), fps=fps, detector=detector,
+                               find_every=int(every or 1))
         wall, cpu = time.perf_counter() - t, time.process_time() - c
     counts = [sum(int(tr.detected[i]) for tr in people.tracks) for i in sampled if i < len(frames)]
     return counts, wall / len(frames) * 1000, cpu / len(frames) * 1000, len(people.tracks), people.stats
@@ -95,7 +99,7 @@ def main():
     parser.add_argument("--frames", type=int, default=150, help="look at the first N frames of each clip")
     parser.add_argument("--every", type=int, default=5, help="count people in every k-th of them")
     parser.add_argument("--finders", default="movenet@256,movenet@320,movenet@640,nanodet,centernet")
-    parser.add_argument("--stage", default="", help="lite stage detector settings, e.g. blazepose,movenet")
+    parser.add_argument("--stage", default="", help="lite stage detector settings, e.g. blazepose,movenet/3")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

@@ -6,8 +6,9 @@ merges overlapping people, so it misses small people, people seen from behind an
   finder a whole-frame person finder (tram_engine.people.finders, e.g. MoveNet) for the people the
          full pass did not find: BlazePose's landmark model on an ROI aligned from the finder's
          keypoints (RoiPose: no face needed), else a seeded crop around the finder's box;
-  seeded IMAGE mode on a square crop around where a tracked person is predicted to be, for each
-         track not found otherwise (keeps small or turning people);
+  seeded where a tracked person is predicted to be, for each track not found otherwise (keeps
+         small or turning people): the ROI landmark model aligned by the track's last keypoints
+         where there is one, else IMAGE mode on a square crop;
   scan   IMAGE mode on overlapping square tiles every `scan_every` frames (finds small newcomers).
 Poses that describe the same body (duplicates from overlapping passes) are merged, best first.
 """
@@ -34,7 +35,7 @@ class Detection:
     landmarks: np.ndarray    # (33,3) u, v (work pixels), visibility
     world: np.ndarray        # (33,3) metres, hip-centred
     mask: np.ndarray | None  # (h,w) float 0..1 at work size, or None
-    source: str              # "full", "seeded" or "scan"
+    source: str              # "full", "finder", "seeded" or "scan"
     box: np.ndarray = None   # (4,) from the seen landmarks
     score: float = 0.0       # mean landmark visibility
 
@@ -116,9 +117,10 @@ class MultiPoseDetector:
     """Poses of every person in each frame, in work pixels. Call `detect` once per frame, in order."""
 
     def __init__(self, image_size: tuple, fps: float, max_poses: int = 6, scan_every: int = 10,
-                 max_seeded: int = 4, cache_dir=None, finder=None, roi_pose=None):
-        """finder: a callable rgb -> [PersonBox] (tram_engine.people.finders); roi_pose: a
-        tram_engine.people.finders.RoiPose for the people it finds (else they seed crops)."""
+                 max_seeded: int = 4, cache_dir=None, finder=None, roi_pose=None, find_every: int = 1):
+        """finder: a callable rgb -> [PersonBox] (tram_engine.people.finders), run every `find_every`
+        frames; roi_pose: a tram_engine.people.finders.RoiPose for the people it finds and the tracked
+        people (without it they seed crops)."""
         mp = import_mediapipe()
         from mediapipe.tasks.python import BaseOptions, vision
 
@@ -129,7 +131,7 @@ class MultiPoseDetector:
         self.fps = float(fps or 30.0)
         self.scan_every = scan_every
         self.max_seeded = max_seeded
-        self.finder, self.roi_pose = finder, roi_pose
+        self.finder, self.roi_pose, self.find_every = finder, roi_pose, max(1, find_every)
         bundle = str(pose_bundle(cache_dir))
 
         def make(mode, poses):
@@ -189,7 +191,7 @@ class MultiPoseDetector:
         self.passes[source] += 1
         return self._poses(landmarker.detect(self._image(rgb[y:y + h, x:x + w])), x, y, w, h, source)
 
-    def _roi(self, rgb, person) -> Detection | None:
+    def _roi(self, rgb, person, source: str = "finder") -> Detection | None:
         if self.roi_pose is None:
             return None
         from .finders import roi_from_keypoints
@@ -199,23 +201,28 @@ class MultiPoseDetector:
         if found is None:
             return None
         landmarks, world, mask, _ = found
-        return Detection(landmarks, world, mask, "finder")
+        return Detection(landmarks, world, mask, source)
 
-    def detect(self, rgb: np.ndarray, predicted: list[np.ndarray] = ()) -> list[Detection]:
-        """rgb: the work image. predicted: boxes (work pixels) where tracked people should be."""
+    def detect(self, rgb: np.ndarray, predicted: list[np.ndarray] = (), predicted_landmarks=None) -> list[Detection]:
+        """rgb: the work image. predicted: boxes (work pixels) where tracked people should be, and
+        predicted_landmarks their (33,3) landmarks there (optional, in the same order)."""
         W, H = self.work_size
         timestamp = int(round(self._count * 1000.0 / self.fps))
         self._count += 1
         self.passes["full"] += 1
         dets = self._poses(self._full.detect_for_video(self._image(rgb), timestamp), 0, 0, W, H, "full")
-        seeds = list(predicted)
+        from .finders import PersonBox
+
+        landmarks = list(predicted_landmarks) if predicted_landmarks is not None else [None] * len(predicted)
+        seeds = [PersonBox(np.asarray(b, float), 0.0, None if lm is None else lm[list(COCO_IN_BLAZEPOSE)])
+                 for b, lm in zip(predicted, landmarks)]
         seeded = 0
-        if self.finder is not None:
+        if self.finder is not None and (self._count - 1) % self.find_every == 0:
             self.passes["finder"] += 1
             people = self.finder(rgb)
             # A finder's box is this frame's evidence: it replaces the prediction of the same person.
             boxes = np.array([p.box for p in people]).reshape(-1, 4)
-            seeds = [b for b in seeds if not len(boxes) or box_iou(b, boxes).max() <= 0.3]
+            seeds = [p for p in seeds if not len(boxes) or box_iou(p.box, boxes).max() <= 0.3]
             for person in people:
                 if seeded >= self.max_seeded or found_already(person, dets):
                     continue
@@ -224,11 +231,18 @@ class MultiPoseDetector:
                     dets.append(pose)
                     seeded += 1
                 else:
-                    seeds.insert(0, person.box)
-        for box in seeds:
+                    seeds.insert(0, PersonBox(person.box, person.score))
+        for seed in seeds:
             if seeded >= self.max_seeded:
                 break
+            box = seed.box
             if dets and box_iou(box, np.array([d.box for d in dets])).max() > 0.3:
+                continue
+            if seed.keypoints is not None and self.roi_pose is not None:
+                pose = self._roi(rgb, seed, "seeded")
+                if pose is not None:
+                    dets.append(pose)
+                    seeded += 1
                 continue
             cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
             side = int(min(max(SEED_CROP_FACTOR * max(box[3] - box[1], box[2] - box[0]), MIN_CROP_PX), W, H))

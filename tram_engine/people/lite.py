@@ -83,9 +83,10 @@ def choose_finder(detector: str = "auto", models_dir=None):
 
 def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0, reporter=None, total: int = 0,
                   fps: float = 30.0, max_poses: int = 6, tracker: TrackerSettings | None = None,
-                  scan_every: int = 10, detector: str = "auto", models_dir=None) -> People:
+                  scan_every: int = 10, detector: str = "auto", models_dir=None, find_every: int = 1) -> People:
     """frames: iterable of BGR images (source resolution). Writes out_dir/masks and out_dir/labels.
-    detector: the person finder that seeds BlazePose crops ("auto", "blazepose" for none, or a finder)."""
+    detector: the person finder that seeds BlazePose ("auto", "blazepose" for none, or a finder), run
+    every `find_every` frames (between them the tracked people are followed)."""
     reporter = reporter or NullReporter()
     finder, roi_pose, detector_ran, warning = choose_finder(detector, models_dir)
     W, H = image_size
@@ -98,7 +99,8 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
     dilate = max(1, int(round(CAMERA_MASK_DILATION * mask_size[0])))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate + 1, 2 * dilate + 1))
     detector = MultiPoseDetector((W, H), fps, max_poses=max_poses, scan_every=scan_every, finder=finder,
-                                 roi_pose=roi_pose, max_seeded=max_poses if finder is not None else 4)
+                                 roi_pose=roi_pose, max_seeded=max_poses if finder is not None else 4,
+                                 find_every=find_every)
     to_source = 1.0 / detector.scale
     # A short clip still has people: a track needs a third of it at most (and at least 3 frames).
     track = Tracker(tracker or TrackerSettings(max_lost_frames=int(round(10 * (fps or 30.0))),
@@ -109,8 +111,9 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
         for k, img in enumerate(frames):
             index = start + k
             rgb = detector.work_image(img)
-            predicted = [b / to_source for b in track.predicted_boxes(index)]
-            dets = detector.detect(rgb, predicted)
+            predicted = track.predicted_poses(index)
+            dets = detector.detect(rgb, [b / to_source for b, _ in predicted],
+                                   [np.column_stack([kp[:, :2] / to_source, kp[:, 2]]) for _, kp in predicted])
             labels = np.zeros((mask_size[1], mask_size[0]), np.uint8)
             best = np.full(labels.shape, MASK_THRESHOLD, np.float32)
             for n, d in enumerate(dets):

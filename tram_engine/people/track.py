@@ -90,8 +90,22 @@ class Tracker:
 
     def predicted_boxes(self, frame: int, max_missed: int = 15) -> list[np.ndarray]:
         """Where confirmed tracks seen in the last `max_missed` frames should be now."""
-        return [t.predict(frame, self.settings) for t in self.tracks
-                if t.confirmed and 0 < frame - t.last_frame <= max_missed]
+        return [box for box, _ in self.predicted_poses(frame, max_missed)]
+
+    def predicted_poses(self, frame: int, max_missed: int = 15) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(box, keypoints) where tracks should be now: confirmed ones seen in the last `max_missed`
+        frames, and tentative ones seen in the last frame (a person a finder saw once is looked for
+        again, so it can be confirmed between the finder's frames). The last keypoints move with the
+        box (they align a pose model's ROI on the person)."""
+        out = []
+        for t in self.tracks:
+            gap = frame - t.last_frame
+            if (t.confirmed and 0 < gap <= max_missed) or (not t.confirmed and gap == 1):
+                box = t.predict(frame, self.settings)
+                keypoints = t.keypoints[-1].copy()
+                keypoints[:, :2] += _cxcywh(box)[:2] - _cxcywh(t.boxes[-1])[:2]
+                out.append((box, keypoints))
+        return out
 
     def update(self, frame: int, boxes: np.ndarray, keypoints: np.ndarray, appearance: list, items: list) -> None:
         """One frame's detections: boxes (N,4), keypoints (N,K,3), appearance vectors (or None), handles."""
