@@ -135,8 +135,8 @@ def _hw(node: dict, key: str) -> tuple[int, int]:
     return v[1], v[2]
 
 
-def conv2d(x: torch.Tensor, w: torch.Tensor, node: dict, depthwise: bool = False) -> torch.Tensor:
-    """x NHWC, w HWIO (depthwise: H, W, in, multiplier) -> NHWC."""
+def conv2d(x: torch.Tensor, w: torch.Tensor, node: dict, depthwise: bool = False, bias=None) -> torch.Tensor:
+    """x NHWC, w HWIO (depthwise: H, W, in, multiplier) -> NHWC, plus bias (C,) if given."""
     stride, dilation = _hw(node, "strides"), _hw(node, "dilations")
     kh, kw = w.shape[0], w.shape[1]
     xc, pad = _as_nchw(x, _padding(x, node, (kh, kw), stride, dilation))
@@ -147,12 +147,19 @@ def conv2d(x: torch.Tensor, w: torch.Tensor, node: dict, depthwise: bool = False
     else:
         weight, groups = w.permute(3, 2, 0, 1), 1
     weight = weight.contiguous(memory_format=torch.channels_last)
-    y = F.conv2d(xc, weight, stride=stride, padding=pad, dilation=dilation, groups=groups)
+    y = F.conv2d(xc, weight, bias, stride=stride, padding=pad, dilation=dilation, groups=groups)
     return y.permute(0, 2, 3, 1)
 
 
-def _fused(y: torch.Tensor, node: dict, args: list) -> torch.Tensor:
+def _fused_conv(node: dict, x, w, *args, depthwise: bool = False) -> torch.Tensor:
+    """A convolution and its fused ops; a leading BiasAdd goes into the convolution itself."""
     ops = _attr(node, "fused_ops", [])
+    if ops[:1] == ["BiasAdd"]:
+        return _fused(conv2d(x, w, node, depthwise, bias=args[0]), ops[1:], node, args[1:])
+    return _fused(conv2d(x, w, node, depthwise), ops, node, args)
+
+
+def _fused(y: torch.Tensor, ops: list, node: dict, args) -> torch.Tensor:
     extra = iter(args)
     for op in ops:
         if op == "BiasAdd":
@@ -198,6 +205,10 @@ def _resize_axis(size_in: int, size_out: int, align_corners: bool, half_pixel: b
 def resize_bilinear(x: torch.Tensor, size, align_corners: bool = False, half_pixel: bool = False) -> torch.Tensor:
     """x NHWC resized to size (h, w)."""
     h, w = _ints(size)
+    if x.dtype.is_floating_point and (half_pixel and not align_corners or align_corners and not half_pixel):
+        # torch's bilinear is TF's for these two conventions (both clamp the source index the same way)
+        y = F.interpolate(x.permute(0, 3, 1, 2), size=(h, w), mode="bilinear", align_corners=align_corners)
+        return y.permute(0, 2, 3, 1)
     ylo, yhi, fy = _resize_axis(x.shape[1], h, align_corners, half_pixel)
     xlo, xhi, fx = _resize_axis(x.shape[2], w, align_corners, half_pixel)
     fy = fy.view(1, -1, 1, 1).to(x.dtype)
@@ -334,9 +345,9 @@ OPS = {
     "LeakyRelu": lambda node, x: F.leaky_relu(x, _attr(node, "alpha", 0.2)),
     "Select": _select,
     "Conv2D": lambda node, x, w: conv2d(x, w, node),
-    "_FusedConv2D": lambda node, x, w, *args: _fused(conv2d(x, w, node), node, args),
+    "_FusedConv2D": _fused_conv,
     "DepthwiseConv2dNative": lambda node, x, w: conv2d(x, w, node, depthwise=True),
-    "FusedDepthwiseConv2dNative": lambda node, x, w, *args: _fused(conv2d(x, w, node, depthwise=True), node, args),
+    "FusedDepthwiseConv2dNative": lambda node, x, w, *args: _fused_conv(node, x, w, *args, depthwise=True),
     "MaxPool": lambda node, x: max_pool(x, node),
     "ResizeBilinear": lambda node, x, size: resize_bilinear(x, size, _attr(node, "align_corners", False),
                                                             _attr(node, "half_pixel_centers", False)),
