@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 import pytest
 
@@ -6,6 +7,8 @@ bpy = pytest.importorskip("bpy", reason="PyPI bpy 5.0.1 is needed for the Blende
 
 # Set by test_blender_versions.py in the pytest it runs under an LTS bpy (see pytest_unconfigure).
 EXIT_AFTER_SESSION = "TRAM_TESTS_EXIT_AFTER_SESSION"
+# Also set there: the parent's engine_cache folder, so every Blender line of one run shares it.
+ENGINE_CACHE = "TRAM_TESTS_ENGINE_CACHE"
 _exit_status = [0]
 
 
@@ -20,6 +23,14 @@ def addon():
     tram_blender.register()
     yield tram_blender
     tram_blender.unregister()
+
+
+@pytest.fixture(scope="session")
+def engine_cache(tmp_path_factory):
+    """TRAM_CACHE_DIR for the tests that run the real engine: one folder for the whole run, the LTS child
+    runs included. The engine's work does not depend on bpy, so it is done once; the Blender lines after the
+    first run the same engine child process, which resumes from its stage caches."""
+    return Path(os.environ.get(ENGINE_CACHE) or tmp_path_factory.mktemp("engine-cache"))
 
 
 @pytest.fixture

@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 LTS = {"4.2": "4.2.23", "4.5": "4.5.18"}   # series -> the bpy that scripts/setup.sh pins
 # tells tests/blender/conftest.py to end the child as soon as its reports are written
 EXIT_AFTER_SESSION = "TRAM_TESTS_EXIT_AFTER_SESSION"
+ENGINE_CACHE = "TRAM_TESTS_ENGINE_CACHE"   # the conftest's engine_cache fixture, shared with the child
 
 
 def outcomes(junit: Path) -> dict[str, tuple[str, str]]:
@@ -41,12 +42,13 @@ def summary_counts(output: str) -> dict[str, int]:
 
 
 @pytest.mark.parametrize("series", sorted(LTS))
-def test_blender_tests_pass_under_lts(series, tmp_path):
+def test_blender_tests_pass_under_lts(series, tmp_path, engine_cache):
     python = ROOT / ".venv-blender" / series / "bin" / "python"
     if not python.exists():
         pytest.skip(f"Blender {series} LTS not set up: {python} is missing (run scripts/setup.sh)")
     junit = tmp_path / "junit.xml"
-    env = dict(os.environ, **{EXIT_AFTER_SESSION: "1", "BLENDER_USER_RESOURCES": str(tmp_path / "blender")})
+    env = dict(os.environ, **{EXIT_AFTER_SESSION: "1", "BLENDER_USER_RESOURCES": str(tmp_path / "blender"),
+                              ENGINE_CACHE: str(engine_cache)})
     run = subprocess.run(
         [str(python), "-m", "pytest", "tests/blender", "-p", "no:cacheprovider", f"--junitxml={junit}",
          f"--ignore={Path(__file__).relative_to(ROOT)}"],

@@ -187,13 +187,14 @@ def test_reconstruct_request_uses_the_strip_range(clean_scene, tmp_path):
     assert request.output.endswith("walk_5-23.npz")
 
 
-def test_reconstruct_human_with_the_real_engine(clean_scene, tmp_path, monkeypatch):
-    """The sidebar button's path end to end: strip -> engine child process (lite pipeline) -> take."""
+def test_reconstruct_human_with_the_real_engine(clean_scene, engine_cache, monkeypatch):
+    """The sidebar button's path end to end: strip -> engine child process (lite pipeline) -> take. The
+    first Blender line of a run computes the take, the others resume from its stage caches (engine_cache)."""
     from conftest import shared_data
 
     video = shared_data("videos_people", "gvhmr_tennis.mp4")
     monkeypatch.setenv("TRAM_ENGINE_PYTHON", sys.executable)
-    monkeypatch.setenv("TRAM_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("TRAM_CACHE_DIR", str(engine_cache))
     editor = clean_scene.sequence_editor_create()
     strip = editor_strips(editor).new_movie(name="tennis", filepath=str(video), channel=1, frame_start=1)
     strip.frame_offset_start = 100   # the user trimmed the strip: frames 100..179 only
