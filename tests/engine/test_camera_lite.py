@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import rendered, shared_data
-from tram_engine.bench import load_sevenscenes
+from tram_engine.bench import Scene, load_sevenscenes
 from tram_engine.camera import estimate_camera
 from tram_engine.camera.keyframes import select_keyframes
 from tram_engine.camera.pipeline import apply_depth_scale
@@ -337,3 +337,33 @@ def test_a_map_that_never_looks_sound_is_tried_four_times_and_flagged(tiny_walk,
     assert est.stats["maps"] == lite.MAP_ATTEMPTS
     assert any("may be distorted" in w for w in est.warnings)
     assert est.valid.all()                                           # the best map is still used
+
+
+def _rotation_errors_deg(est_R, gt_R) -> np.ndarray:
+    """Per frame: the angle between true and estimated rotation after the best world rotation."""
+    from tram_engine.camera.rotation import nearest_rotation
+
+    A = nearest_rotation(np.einsum("fij,fkj->ik", gt_R, est_R))
+    cos = (np.einsum("fij,fij->f", A @ est_R, gt_R) - 1) / 2
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+@pytest.mark.parametrize("scene", [Scene("tiny-pan", "pan", 48, 320, 180),
+                                   pytest.param(Scene("pan", "pan", 120, 640, 360), marks=pytest.mark.slow)],
+                         ids=lambda scene: scene.name)
+def test_a_pan_is_solved_as_a_rotation_with_its_focal(scene):
+    """The pan preset: a camera standing to the side and turning to follow the person (under 25 cm
+    of sway). SfM sees no parallax there; the rotation path measures every frame. Measured: 0.35 deg
+    mean error on both scenes, 0.52 / 0.55 deg max (the sway is some parallax); focal 3.8% off on the tiny one."""
+    from tram_engine.camera import lite
+
+    gt, frames, masks = rendered(scene, with_inputs=True)
+    est = estimate_camera(frames, masks, intrinsics=gt.intrinsics)
+    assert est.stats["motion_class"] == "rotation" and est.valid.all()
+    errors = _rotation_errors_deg(est.R, gt.cam_R)
+    assert errors.mean() <= 0.5 and errors.max() <= 1.0
+    assert np.ptp(est.t, axis=0).max() == 0.0                      # the centre is held
+    searched = lite.estimate(frames, masks)
+    assert searched.stats["motion_class"] == "rotation"
+    assert searched.focal_source == "estimated:rotation"
+    assert abs(searched.intrinsics[0] / gt.K[0, 0] - 1) <= 0.05

@@ -1,6 +1,7 @@
 """Camera and lite-pipeline goals on the full-size rendered walk-along scene (240 frames, 640x360).
 
-Renders once per machine (about 80 s, then cached by settings hash); the runs take a few minutes.
+Renders once per machine (5-20 min on 2 cores, then cached by settings hash); the runs take a few minutes.
+The rendered pan is in test_camera_lite.py (the tiny scene there, the full-size one marked slow).
 """
 
 import numpy as np
@@ -53,27 +54,3 @@ def test_lite_pipeline_rte_and_scale(walk):
     assert row["rte_pct"] <= 5.0
     assert row["scale_error_pct"] <= 10.0
     assert np.isfinite(row["w_mpjpe100_mm"]) and np.isfinite(row["foot_sliding_mm"])
-
-
-def _rotation_errors_deg(est_R, gt_R) -> np.ndarray:
-    """Per frame: the angle between true and estimated rotation after the best world rotation."""
-    from tram_engine.camera.rotation import nearest_rotation
-
-    A = nearest_rotation(np.einsum("fij,fkj->ik", gt_R, est_R))
-    cos = (np.einsum("fij,fij->f", A @ est_R, gt_R) - 1) / 2
-    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
-
-
-def test_a_pan_is_solved_as_a_rotation_with_its_focal():
-    """The pan preset: a camera standing to the side and turning to follow the person (under 25 cm
-    of sway). SfM sees no parallax there; the rotation path measures every frame."""
-    gt, frames, masks = rendered(Scene("pan", "pan", 120, 640, 360), with_inputs=True)
-    est = estimate_camera(frames, masks, intrinsics=gt.intrinsics)
-    assert est.stats["motion_class"] == "rotation" and est.valid.all()
-    errors = _rotation_errors_deg(est.R, gt.cam_R)   # 0.35 deg mean, 0.55 max: the 25 cm sway is some parallax
-    assert errors.mean() <= 0.5 and errors.max() <= 1.0
-    assert np.ptp(est.t, axis=0).max() == 0.0                      # the centre is held
-    searched = lite.estimate(frames, masks)
-    assert searched.stats["motion_class"] == "rotation"
-    assert searched.focal_source == "estimated:rotation"
-    assert abs(searched.intrinsics[0] / gt.K[0, 0] - 1) <= 0.05
