@@ -1,8 +1,9 @@
 """`tram synth`: synthetic ground-truth scenes agree with their own pixels, are deterministic and cached.
 
 Rendering tests use a tiny scene (48 frames, 320x180) cached by hash in <repo>/.cache/synth, so
-after the first run they cost a fraction of a second; the first run renders three tiny scenes
-(about 10 s each on a 2-core CPU).
+after the first run they cost a fraction of a second; the first run renders two tiny scenes and three
+12-frame ones (about 1-2 min for a tiny scene on 2 cores, its colour pass most of it), and every run
+renders one 12-frame scene afresh, to compare it with the cached one byte for byte.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from tram_engine.synth import (
 from tram_engine.synth.plan import build_plan
 
 TINY = {"frames": 48, "width": 320, "height": 180}
+# The determinism test renders afresh on every run: TINY's size, a quarter of its frames (two keyframes).
+SHORT = dict(TINY, frames=12)
 
 
 def _motion_path() -> Path:
@@ -240,14 +243,18 @@ def test_depth_is_planar_z_and_matches_ray_casts(tiny_gt):
     assert np.median(np.concatenate(ray_rel)) > 0.02   # the ray-length reading would be off by far more
 
 
-def test_same_seed_is_byte_identical_other_seed_differs(tiny, tmp_path):
-    again = synthesize(SynthSettings(seed=0, **TINY), cache_dir=tmp_path)
-    assert again != tiny
-    assert (again / "gt.npz").read_bytes() == (tiny / "gt.npz").read_bytes()
-    for png in sorted((tiny / "masks").glob("*.png")):
+def test_same_seed_is_byte_identical_other_seed_differs(tmp_path):
+    _require_renderer()
+    cached = synthesize(SynthSettings(seed=0, **SHORT))
+    again = synthesize(SynthSettings(seed=0, **SHORT), cache_dir=tmp_path)
+    assert again != cached
+    assert (again / "gt.npz").read_bytes() == (cached / "gt.npz").read_bytes()
+    pngs = sorted((cached / "masks").glob("*.png"))
+    assert len(pngs) == SHORT["frames"]
+    for png in pngs:
         assert (again / "masks" / png.name).read_bytes() == png.read_bytes()
-    other = load_ground_truth(synthesize(SynthSettings(seed=1, **TINY)))
-    first = load_ground_truth(tiny)
+    other = load_ground_truth(synthesize(SynthSettings(seed=1, **SHORT)))
+    first = load_ground_truth(cached)
     assert not np.allclose(other.cam_T, first.cam_T)
     assert not np.array_equal(other.masks, first.masks)
     assert not np.allclose(other.joints_world, first.joints_world)
