@@ -3,7 +3,9 @@
 E edges at TRAM's 1/8 SLAM grid (41 x 73), a DroidNet at its default (random) initialisation, the
 same inputs for every precision. The hidden state is fed back for --iters passes, as the frontend
 does, so the drift shows how the reduced precision accumulates: flow revision (px at 1/8), confidence,
-and the hidden state, each as mean and max absolute difference from the fp32 run.
+and the hidden state, each as mean and max absolute difference from the fp32 run. Speed on CPU is
+the process's CPU seconds per pass (all threads; the wall seconds are inflated on a shared machine),
+on CUDA the wall seconds; the first pass is left out as warm-up.
 
     .venv/bin/python benchmarks/bench_droid_autocast.py [--edges 12] [--iters 4] [--device cpu] [--dtypes bf16,fp16]
 """
@@ -26,18 +28,23 @@ DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 
 def passes(net, inputs, iters, device, dtype):
     hidden, inp, corr, motion, ii = inputs
-    outs, seconds = [], []
+    outs, seconds, walls = [], [], []
     with torch.no_grad():
         for _ in range(iters):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             with torch.autocast(device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
                 hidden, delta, weight, _, _, _ = net.update(hidden, inp, corr, motion, ii)
             if device.type == "cuda":
                 torch.cuda.synchronize()
-            seconds.append(time.perf_counter() - t0)
+            walls.append(time.perf_counter() - t0)
+            seconds.append(time.process_time() - c0 if device.type == "cpu" else walls[-1])
             hidden = hidden.to(dtype or torch.float32)        # stored as TRAM stores it
             outs.append((delta.float(), weight.float(), hidden.float()))
-    return outs, seconds
+    return outs, seconds, walls
+
+
+def mean_after_first(values: list) -> float:
+    return sum(values[1:]) / max(1, len(values) - 1)
 
 
 def main() -> None:
@@ -59,18 +66,21 @@ def main() -> None:
     ii = (torch.arange(E) // 3).to(device)                # 3 edges per source frame
     print(f"update operator, {E} edges at {h}x{w}, {args.iters} passes, {device} "
           f"({torch.get_num_threads()} threads)", flush=True)
-    reference, ref_seconds = passes(net, (hidden, inp, corr, motion, ii), args.iters, device, None)
-    fp32 = sum(ref_seconds[1:]) / max(1, len(ref_seconds) - 1)
-    print(f"  fp32: {fp32:.2f} s/pass", flush=True)
+    reference, ref_seconds, ref_walls = passes(net, (hidden, inp, corr, motion, ii), args.iters, device, None)
+    fp32 = mean_after_first(ref_seconds)
+    unit = "CPU s" if device.type == "cpu" else "s"
+    print(f"  fp32: {fp32:.2f} {unit}/pass ({mean_after_first(ref_walls):.2f} wall s)", flush=True)
     for name in args.dtypes.split(","):
         dtype = DTYPES[name]
         try:
-            outs, seconds = passes(net, (hidden.to(dtype), inp.to(dtype), corr, motion, ii), args.iters, device, dtype)
+            state = (hidden.to(dtype), inp.to(dtype), corr, motion, ii)
+            outs, seconds, walls = passes(net, state, args.iters, device, dtype)
         except RuntimeError as exc:
             print(f"  {name}: not supported here ({str(exc).splitlines()[0]})")
             continue
-        speed = sum(seconds[1:]) / max(1, len(seconds) - 1)
-        print(f"  {name}: {speed:.2f} s/pass, {fp32 / speed:.2f}x fp32", flush=True)
+        speed = mean_after_first(seconds)
+        print(f"  {name}: {speed:.2f} {unit}/pass ({mean_after_first(walls):.2f} wall s), "
+              f"speed-up {fp32 / speed:.3f}x fp32", flush=True)
         for k, ((d, wt, hs), (d0, w0, h0)) in enumerate(zip(outs, reference)):
             print(f"    pass {k + 1}: flow |d| mean {(d - d0).abs().mean():.4f} max {(d - d0).abs().max():.3f} px "
                   f"(fp32 flow mean |{d0.abs().mean():.3f}|), confidence mean {(wt - w0).abs().mean():.4f} "
