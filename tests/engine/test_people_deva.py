@@ -15,7 +15,6 @@ import torch.nn.functional as F
 
 from helpers.checkpoints import manifest, state_dict_from_manifest, write_checkpoint
 from helpers.deva import identity_alignment, tiny_tracker
-from tram_engine.people.paper import deva
 from tram_engine.models.checkpoint import CheckpointError, build_on_meta, check_checkpoint, module_shapes
 from tram_engine.people.paper.deva import DevaConfig, DevaNetwork, aggregate, gated_update, load_deva
 
@@ -450,7 +449,6 @@ def test_tracker_loads_the_released_layout(tmp_path):
     tracker = DevaTracker.from_checkpoint(path)
     assert torch.equal(tracker.network.state_dict()["key_proj.d_proj.weight"], state["key_proj.d_proj.weight"])
     assert tracker.settings.detection_every == 5 and tracker.settings.memory.top_k == 30
-    assert deva.DevaTracker is DevaTracker
 
 
 # --- TRAM's association --------------------------------------------------------------------------------------

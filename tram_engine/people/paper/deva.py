@@ -424,10 +424,3 @@ def load_deva(path: str | Path, device: str | torch.device = "cpu", config: Deva
     config = config or PAPER
     return load_module(lambda: DevaNetwork(config), deva_spec(config), read_checkpoint(path), str(path), device)
 
-
-def __getattr__(name: str):
-    # The tracker lives in deva_track.py (it imports this module); reachable here for the stage's loader.
-    if name == "DevaTracker":
-        from .deva_track import DevaTracker
-        return DevaTracker
-    raise AttributeError(name)
