@@ -1,7 +1,7 @@
 """`tram synth`: synthetic ground-truth scenes agree with their own pixels, are deterministic and cached.
 
 Rendering tests use a tiny scene (48 frames, 320x180) cached by hash in <repo>/.cache/synth, so
-after the first run they cost a fraction of a second; the first run renders two tiny scenes and three
+after the first run they cost a fraction of a second; the first run renders a tiny scene and four
 12-frame ones (about 1-2 min for a tiny scene on 2 cores, its colour pass most of it), and every run
 renders one 12-frame scene afresh, to compare it with the cached one byte for byte.
 """
@@ -32,7 +32,8 @@ from tram_engine.synth import (
 from tram_engine.synth.plan import build_plan
 
 TINY = {"frames": 48, "width": 320, "height": 180}
-# The determinism test renders afresh on every run: TINY's size, a quarter of its frames (two keyframes).
+# TINY's size, a quarter of its frames (two keyframes): for the determinism test, which renders afresh on
+# every run, and the two-people scene, which no other test uses.
 SHORT = dict(TINY, frames=12)
 
 
@@ -313,7 +314,7 @@ def test_a_slow_render_that_keeps_writing_is_not_stopped(tmp_path):
 
 def test_two_people_have_their_own_mask_index():
     _require_renderer()
-    gt = load_ground_truth(synthesize(SynthSettings(seed=4, num_people=2, preset="static", **TINY)))
+    gt = load_ground_truth(synthesize(SynthSettings(seed=4, num_people=2, preset="static", **SHORT)))
     assert gt.joints_world.shape[0] == 2
     assert set(np.unique(gt.masks)) == {0, 1, 2}
     png = cv2.imread(str(gt.mask_dir / "000000.png"), cv2.IMREAD_UNCHANGED)
