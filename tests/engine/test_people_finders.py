@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tram_engine.people.detect import COCO_IN_BLAZEPOSE, Detection, found_already
+from tram_engine.people.detect import COCO_IN_BLAZEPOSE, Detection, close_to, found_already
 from tram_engine.people.finders import NanoDetFinder, PersonBox, RoiPose, nms, roi_from_keypoints
 from tram_engine.people.lite import choose_finder
 
@@ -152,3 +152,10 @@ def test_detector_adds_the_person_the_full_pass_missed(tmp_path, monkeypatch):
     assert [d.source for d in dets] == ["finder"]
     assert len(calls) == 1                               # the second box is the same person: not posed again
     assert detector.passes["finder"] == 1 and detector.passes["roi"] == 1
+
+
+def test_a_tracked_persons_pose_must_be_near_its_prediction():
+    predicted = coco_person(hips=(100, 200))
+    assert close_to(_detection_of(coco_person(hips=(104, 202))), predicted)      # moved a little
+    # someone passing in front, half a body height aside: not this track's person
+    assert not close_to(_detection_of(coco_person(hips=(160, 200))), predicted)

@@ -93,6 +93,17 @@ def found_already(person, dets: list[Detection]) -> bool:
     return False
 
 
+def close_to(pose: Detection, seed, reach: float = 0.25) -> bool:
+    """A pose found where a track was predicted is that person, not someone passing in front: its
+    keypoints lie near the predicted ones (median within `reach` body heights)."""
+    coco = pose.landmarks[list(COCO_IN_BLAZEPOSE)]
+    both = (seed.keypoints[:, 2] > VISIBLE) & (coco[:, 2] > VISIBLE)
+    if both.sum() < 4:
+        return False
+    height = max(seed.box[3] - seed.box[1], 1.0)
+    return float(np.median(np.linalg.norm(seed.keypoints[both, :2] - coco[both, :2], axis=1))) < reach * height
+
+
 def merge_duplicates(dets: list[Detection]) -> list[Detection]:
     """Best-scoring first; a pose of a body already kept is dropped."""
     kept: list[Detection] = []
@@ -240,7 +251,7 @@ class MultiPoseDetector:
                 continue
             if seed.keypoints is not None and self.roi_pose is not None:
                 pose = self._roi(rgb, seed, "seeded")
-                if pose is not None:
+                if pose is not None and close_to(pose, seed):
                     dets.append(pose)
                     seeded += 1
                 continue
