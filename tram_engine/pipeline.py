@@ -27,6 +27,7 @@ from .camera.gravity import rotation_between
 from .contract import CameraTrack, Result, Source, save_result
 from .people import detect_people, load_people, save_people, select_people
 from .people.lite import BACKEND as PEOPLE_BACKEND
+from .people.lite import resolve_detector
 from .people.paper.stage import BACKEND as PAPER_PEOPLE_BACKEND
 from .people.paper.stage import MODEL_FILES as PAPER_PEOPLE_FILES
 from .progress import NullReporter
@@ -133,7 +134,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     total = end - start
 
     # Every person is tracked and cached; which of them are reconstructed is chosen after.
-    people_key = (PEOPLE_BACKEND,) if people_backend == "lite" else (
+    people_key = (PEOPLE_BACKEND, resolve_detector("auto", options.models)[0]) if people_backend == "lite" else (
         PAPER_PEOPLE_BACKEND, *(_file_fingerprint(paper_files[name]) for name in PAPER_PEOPLE_FILES), options.precision)
     people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, *people_key,
                                                 *(("frames", options.frames),) if options.frames != "decoded" else ()))
@@ -146,10 +147,12 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
             people = _paper_people(frames, folder, (W, H), start, total, paper_files, options, reporter)
         else:
             people = detect_people(frames, folder, (W, H), start=start, reporter=reporter, total=total,
-                                   fps=source.fps or 30.0)
+                                   fps=source.fps or 30.0, models_dir=options.models)
         save_people(people, folder / "people.npz")
         people_stage.finish()
     tracks, selection_warnings = select_people(people.tracks, options.people, options.max_people)
+    if people.stats.get("warning"):      # the person finder was not installed: BlazePose alone ran
+        selection_warnings.insert(0, people.stats["warning"])
     if not tracks:
         raise NoPersonError(f"{video}: no person found in frames {start}..{end - 1}")
     detected = float(tracks[0].detected.mean())

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .boxes import box_iou
 from .bundle import import_mediapipe, pose_bundle
 
 WORK_LONG_SIDE = 1280        # frames are handed to mediapipe at most this large
@@ -48,19 +49,6 @@ def landmark_box(lm: np.ndarray) -> np.ndarray:
     """Box of all 33 landmarks: the model places hidden ones too, so the box keeps the whole body's
     extent when legs are occluded (a box of the seen ones halves and doubles from frame to frame)."""
     return np.array([lm[:, 0].min(), lm[:, 1].min(), lm[:, 0].max(), lm[:, 1].max()])
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of every box in a (N,4) with every box in b (M,4)."""
-    a, b = np.atleast_2d(a), np.atleast_2d(b)
-    x1 = np.maximum(a[:, None, 0], b[None, :, 0])
-    y1 = np.maximum(a[:, None, 1], b[None, :, 1])
-    x2 = np.minimum(a[:, None, 2], b[None, :, 2])
-    y2 = np.minimum(a[:, None, 3], b[None, :, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area = lambda c: np.clip(c[:, 2] - c[:, 0], 0, None) * np.clip(c[:, 3] - c[:, 1], 0, None)
-    union = area(a)[:, None] + area(b)[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-9), 0.0)
 
 
 def same_body(a: Detection, b: Detection) -> bool:

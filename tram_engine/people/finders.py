@@ -51,7 +51,7 @@ def make_finder(name: str, models_dir=None, **options):
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> list[int]:
     """Indices kept by greedy non-maximum suppression, best first."""
-    from .detect import box_iou
+    from .boxes import box_iou
 
     order = list(np.argsort(-scores))
     kept = []

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .detect import VISIBLE, box_iou
+from .boxes import box_iou
+from .detect import VISIBLE
 
 INFEASIBLE = 1e6
 
