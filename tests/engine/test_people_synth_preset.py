@@ -1,6 +1,7 @@
 """The crossing preset: people whose paths cross in front of a static camera, one passing in front."""
 
 import numpy as np
+import pytest
 
 from tram_engine.synth.motion import motion_file
 from tram_engine.synth.plan import build_plan
@@ -10,7 +11,11 @@ from tram_engine.synth.settings import SynthSettings
 def test_crossing_preset_people_cross_and_one_passes_in_front():
     s = SynthSettings(seed=0, preset="crossing", num_people=3)
     assert s.frames == 120
-    plan = build_plan(s, motion_file(s.motion))
+    try:
+        motion = motion_file(s.motion)
+    except FileNotFoundError as exc:      # the mocap clip is shared data, as for the rendered scenes
+        pytest.skip(str(exc))
+    plan = build_plan(s, motion)
     assert np.ptp(plan.cam_T, axis=0).max() == 0                     # a static camera
     uvz = []
     for person in plan.people:
