@@ -288,7 +288,7 @@ def print_table(rows: list, args) -> None:
     if any(r["camera_reused"] for r in rows):
         print("* the first pass's camera (DROID does the same work in every pass); totals are each pass's own")
     for r in rows:
-        if r["droid_phases"]:
+        if r["droid_phases"] and not r["camera_reused"]:
             print(f"DROID phases, wall s / CPU s ({r['precision']}): "
                   + ", ".join(f"{name} {wall:.1f} / {cpu:.1f}" for name, (wall, cpu) in r["droid_phases"].items()))
     print(f"CPU s: user + system over all threads. Wall s is inflated where other work shares the cores; an idle "
