@@ -119,6 +119,9 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         raise ValueError("the lite body fit needs BlazePose's landmarks, which TRAM's people stage does not give: "
                          "use --body-backend paper, or --people-backend lite")
     paper_files = _paper_files(options)
+    precision_warnings = _precision_warnings(options) if paper_files else []
+    for message in precision_warnings:
+        reporter.warning(message)
     video = Path(video)
     source = open_frames(video, mode=options.frames)
     start = options.start
@@ -216,7 +219,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
 
     reporter.progress("world", 0, 1, "composing")
     result = compose_world(camera, bodies, source, video, (start, end), options)
-    result.warnings += selection_warnings
+    result.warnings += precision_warnings + selection_warnings
     result.extra["people"] = {"tracked": len(people.tracks), "reconstructed": track_ids, **people.stats}
     # TRAM's people stage gives boxes and masks, no 2D keypoints to judge a reprojection by.
     _say_what_is_implausible(result, {t.track_id: smpl_keypoints(t) for t in tracks if t.landmarks[..., 2].any()})
@@ -425,6 +428,30 @@ def _paper_files(options: ReconstructOptions) -> dict:
     if missing:
         raise ValueError("--backend paper needs " + "; and ".join(missing) + ". `tram models` lists every file")
     return files
+
+
+def cpu_has_fast_bf16(cpuinfo: str | None = None) -> bool:
+    """Whether this CPU computes bf16 natively (AVX512-BF16 or AMX). Without it torch emulates bf16
+    and the paper networks run 4-90x slower than in fp32 (benchmarks/bench_paper_speed.py, AVX2).
+    Unknown (no /proc/cpuinfo) counts as fast: nothing to warn about."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return True
+    flags = set(cpuinfo.split())
+    return bool(flags & {"avx512_bf16", "amx_bf16"}) or "flags" not in cpuinfo
+
+
+def _precision_warnings(options: ReconstructOptions) -> list[str]:
+    if options.precision != "bf16":
+        return []
+    from .body.paper import resolve_device
+
+    if resolve_device(options.device).type != "cpu" or cpu_has_fast_bf16():
+        return []
+    return ["--precision bf16 on a CPU without AVX512-BF16 or AMX: torch emulates bf16, which makes the paper "
+            "networks several times slower than fp32 (use --precision fp32 on this machine)"]
 
 
 def _models_root(options: ReconstructOptions) -> Path:
