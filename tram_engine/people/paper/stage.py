@@ -89,6 +89,7 @@ def detect_people_paper(frames, out_dir: str | Path, image_size: tuple, models, 
     while len(segments) < count:
         segments.append({})
     matched = associate(segments, detections)   # object id -> (F,) det flags, (F, 5) det boxes
+    # TRAM fits VIMO to runs of 16 matched frames; a short clip still keeps a track seen in a third of it.
     needed = min_track_frames if min_track_frames is not None else min(16, max(3, count // 3))
     tracks = []
     for obj, (flags, boxes) in matched.items():
