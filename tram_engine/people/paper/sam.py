@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ...models.checkpoint import CheckpointSpec, load_module, read_checkpoint, register_checkpoint, state_dict_entry
-from ...models.windowed_vit import SAM_MLP_NAMES, PatchEmbed, WindowedBlock
+from ...models.windowed_vit import SAM_MLP_NAMES, LayerNorm2d, PatchEmbed, WindowedBlock
 
 PIXEL_MEAN = (123.675, 116.28, 103.53)
 PIXEL_STD = (58.395, 57.12, 57.375)
@@ -65,22 +65,6 @@ class SamConfig:
         # a 6 x 6 token grid with 4 x 4 windows, so the windows need padding as at full size (64 / 14)
         return cls(embed_dim=16, depth=2, heads=2, window_size=4, global_blocks=(1,), img_size=48, patch_size=8,
                    prompt_dim=16, mask_in_chans=4, decoder_heads=2, decoder_mlp_dim=32, iou_head_hidden=16)
-
-
-class LayerNorm2d(nn.Module):
-    """LayerNorm over the channels of a (B, C, H, W) map (eps 1e-6, as in the official model)."""
-
-    def __init__(self, channels: int, eps: float = 1e-6):
-        super().__init__()
-        self.weight = nn.Parameter(torch.ones(channels))
-        self.bias = nn.Parameter(torch.zeros(channels))
-        self.eps = eps
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        mean = x.mean(1, keepdim=True)
-        var = (x - mean).pow(2).mean(1, keepdim=True)
-        x = (x - mean) / torch.sqrt(var + self.eps)
-        return self.weight[:, None, None] * x + self.bias[:, None, None]
 
 
 class ImageEncoder(nn.Module):

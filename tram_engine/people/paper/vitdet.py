@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ...models.checkpoint import CheckpointError, CheckpointSpec, load_module, read_checkpoint, register_checkpoint
-from ...models.windowed_vit import VITDET_MLP_NAMES, PatchEmbed, WindowedBlock, abs_pos_grid
+from ...models.windowed_vit import VITDET_MLP_NAMES, LayerNorm2d, PatchEmbed, WindowedBlock, abs_pos_grid
 from .roi import batched_nms, roi_align
 
 PERSON = 0
@@ -96,22 +96,6 @@ class ViTDetConfig:
 
 
 PAPER = ViTDetConfig()
-
-
-class LayerNorm2d(nn.Module):
-    """detectron2's channels-first LayerNorm (eps 1e-6) on (N, C, H, W)."""
-
-    def __init__(self, channels: int, eps: float = 1e-6):
-        super().__init__()
-        self.weight = nn.Parameter(torch.ones(channels))
-        self.bias = nn.Parameter(torch.zeros(channels))
-        self.eps = eps
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        mean = x.mean(1, keepdim=True)
-        var = (x - mean).pow(2).mean(1, keepdim=True)
-        x = (x - mean) / torch.sqrt(var + self.eps)
-        return self.weight[:, None, None] * x + self.bias[:, None, None]
 
 
 class ConvNorm(nn.Conv2d):
