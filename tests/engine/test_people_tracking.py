@@ -84,6 +84,28 @@ def test_newcomer_with_other_colours_gets_a_new_identity():
     assert sorted(ids.values(), key=lambda v: min(v[0])) == [({0}, 40), ({2}, 40)]
 
 
+def test_a_second_pose_on_one_body_joins_its_track():
+    # Frames 30-69: the detector gives two poses of person 0 (a crouch it did not merge); from
+    # frame 60 only the second one. One body, so one track over all 100 frames.
+    def scene(f):
+        people = [(0, 300 + 2 * f, 300, 200)] if f < 60 else []
+        if f >= 30:
+            people.append((0, 312 + 2 * f, 308, 215))
+        return people
+
+    ids = _identities(_run(scene, 100))
+    assert list(ids.values()) == [({0}, 100)]
+
+
+def test_two_people_in_a_clinch_stay_two_tracks():
+    # Boxers face to face for 60 frames: boxes overlap (IoU about 0.3), centres 0.45 heights apart.
+    def scene(f):
+        return [(0, 400, 300, 200), (1, 490, 300, 200)]
+
+    ids = _identities(_run(scene, 60))
+    assert sorted(ids.values(), key=lambda v: min(v[0])) == [({0}, 60), ({1}, 60)]
+
+
 def test_ghosts_and_short_tracks_are_dropped():
     def scene(f):
         people = [(0, 300, 300, 200)]

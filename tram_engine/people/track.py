@@ -6,7 +6,8 @@ the predicted box, keypoint distance, appearance), then the lost tracks (predict
 size, with a gate that widens with the time lost, and appearance: re-identification after an
 occlusion or after leaving the frame). A detection nobody claims starts a tentative track that
 needs `min_hits` detections in a row to be confirmed. At the end, short or ghost tracks are
-dropped, and tracks are numbered by first appearance.
+dropped, two tracks that followed one body at the same time are joined, and tracks are numbered
+by first appearance.
 """
 
 from __future__ import annotations
@@ -30,6 +31,11 @@ class TrackerSettings:
     min_track_frames: int = 15     # shorter tracks are dropped as ghosts
     max_appearance_distance: float = 0.45   # Bhattacharyya distance for re-identification
     velocity_frames: int = 10      # at most this many frames of velocity are extrapolated
+    # Two tracks whose boxes overlap (IoU) and share a centre (in body heights) in this share of
+    # their common frames follow one body (two boxers in a clinch: centres 0.4-0.5 heights apart).
+    duplicate_iou: float = 0.4
+    duplicate_centre: float = 0.2
+    duplicate_share: float = 0.7
 
 
 @dataclass
@@ -190,8 +196,42 @@ class Tracker:
             t.confirmed = True
 
     def finish(self) -> list[TrackedPerson]:
-        """Confirmed tracks with enough detections, numbered 0.. by first frame."""
+        """Confirmed tracks with enough detections, duplicates joined, numbered 0.. by first frame."""
         s = self.settings
-        kept = [t for t in self.tracks if t.confirmed and len(t.frames) >= s.min_track_frames]
+        kept = join_duplicates([t for t in self.tracks if t.confirmed], s)
+        kept = [t for t in kept if len(t.frames) >= s.min_track_frames]
         kept.sort(key=lambda t: (t.frames[0], t.key))
         return [TrackedPerson(k, np.array(t.frames), list(t.items)) for k, t in enumerate(kept)]
+
+
+def join_duplicates(tracks: list[_Track], settings: TrackerSettings) -> list[_Track]:
+    """Two tracks on one body at the same time (two poses of a crouching player that the detector
+    did not merge start a second track) become one: the longer keeps its frames, and the shorter
+    gives the frames the longer lacks. Tracks that share fewer than 3 frames are left apart."""
+    tracks = sorted(tracks, key=lambda t: -len(t.frames))
+    kept: list[_Track] = []
+    for t in tracks:
+        host = next((k for k in kept if _same_body(k, t, settings)), None)
+        if host is None:
+            kept.append(t)
+            continue
+        have = set(host.frames)
+        rows = sorted([(f, b, kp, item) for f, b, kp, item in zip(host.frames, host.boxes, host.keypoints, host.items)]
+                      + [(f, b, kp, item) for f, b, kp, item in zip(t.frames, t.boxes, t.keypoints, t.items)
+                         if f not in have], key=lambda r: r[0])
+        host.frames, host.boxes, host.keypoints, host.items = (list(c) for c in zip(*rows))
+    return kept
+
+
+def _same_body(a: _Track, b: _Track, settings: TrackerSettings) -> bool:
+    where_a = {f: i for i, f in enumerate(a.frames)}
+    common = [(where_a[f], j) for j, f in enumerate(b.frames) if f in where_a]
+    if len(common) < 3:
+        return False
+    same = []
+    for i, j in common:
+        box_a, box_b = a.boxes[i], b.boxes[j]
+        height = max(box_a[3] - box_a[1], box_b[3] - box_b[1], 1.0)
+        centre = np.linalg.norm(_cxcywh(box_a)[:2] - _cxcywh(box_b)[:2]) / height
+        same.append(float(box_iou(box_a, box_b)[0, 0]) > settings.duplicate_iou and centre < settings.duplicate_centre)
+    return float(np.mean(same)) >= settings.duplicate_share
