@@ -447,9 +447,23 @@ class GraphModel:
         self._plans[outputs] = (order, free_after)
         return self._plans[outputs]
 
-    @torch.no_grad()
     def __call__(self, inputs, outputs=None) -> dict[str, torch.Tensor]:
-        """inputs: a tensor (a graph with one input) or {placeholder name: tensor}."""
+        """inputs: a tensor (a graph with one input) or {placeholder name: tensor}.
+
+        On the CPU the graph runs on one thread: torch splits a convolution's sums by the thread
+        count, so the people found would differ between a laptop, a 16-core server and a Ray
+        worker (which has one thread) by up to 0.1 m in the world."""
+        if self.device.type != "cpu":
+            return self._run(inputs, outputs)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self._run(inputs, outputs)
+        finally:
+            torch.set_num_threads(threads)
+
+    @torch.no_grad()
+    def _run(self, inputs, outputs=None) -> dict[str, torch.Tensor]:
         if not isinstance(inputs, dict):
             inputs = {self.inputs[0]: inputs}
         inputs = {_ref(k)[0]: torch.as_tensor(v).to(self.device) for k, v in inputs.items()}
