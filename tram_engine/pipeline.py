@@ -34,13 +34,15 @@ from .progress import NullReporter
 from .video import open_frames
 from .world import compose_person, floor_height_from_feet, shift_result_vertically
 from .world.contacts import floor_from_feet, smooth_root_and_plant
+from .world.floor import choose_up, floor_of_planted_feet
+from .world.upright import angle_deg, people_up
 from .world.people_scale import scale_from_people
 
 
 BACKENDS = ("lite", "paper")
 
 
-MIN_CAMERA_HEIGHT_M = 0.2     # a floor from the feet closer than this to the camera is a degenerate fit
+UP = np.array([0.0, 0.0, 1.0])
 SPRINTER_MPS = 10.5           # a scale cue that makes the main person faster than this (p95) is impossible
 CAR_MPS = 30.0                # or that makes a filmed-by-hand camera faster than this
 
@@ -250,43 +252,42 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
     rows = body.frames - start
     R, C = camera.R.copy(), camera.t.copy()
     warnings = list(camera.warnings)
-    scale_info = {"source": "none"}
-    if camera.scale_source.startswith("depth:"):
-        scale_info.update({"source": camera.scale_source, "scale": camera.scale,
-                           **{k: camera.stats[k] for k in ("depth_model", "depth_size", "keyframe_scales")
-                              if k in camera.stats}})
-    elif not camera.static and not camera.stats.get("motion_class", "").startswith("rotation"):
-        # a camera that only turns has no path to scale
-        scale, diag, cue_warnings = _people_scale(R[rows], C[rows], body, float(source.fps or 30.0),
-                                                  camera.gravity_aligned, options.height)
-        scale_info.update(diag)
-        warnings += cue_warnings
+    fps = float(source.fps or 30.0)
+    # A camera that only turns has no path to scale.
+    scaled_by_people = not camera.scale_source.startswith("depth:") and not camera.static \
+        and not camera.stats.get("motion_class", "").startswith("rotation")
+
+    def scale_camera(R, C, floor_known):
+        if camera.scale_source.startswith("depth:"):
+            return C, {"source": camera.scale_source, "scale": camera.scale,
+                       **{k: camera.stats[k] for k in ("depth_model", "depth_size", "keyframe_scales")
+                          if k in camera.stats}}, []
+        if not scaled_by_people:
+            return C, {"source": "none"}, []
+        scale, diag, cue_warnings = _people_scale(R[rows], C[rows], body, fps, floor_known, options.height)
         if scale is None:
-            warnings.append("the metric scale could not be found from the person: the camera path is up to scale")
+            return C, {"source": "none", **diag}, cue_warnings + [
+                "the metric scale could not be found from the person: the camera path is up to scale"]
+        return C * scale, {"source": "none", **diag, "scale": scale}, cue_warnings
+
+    C_scaled, scale_info, scale_warnings = scale_camera(R, C, camera.gravity_aligned)
+    people = [_person_in_world(b, R, C_scaled, start) for b in bodies]
+    chosen, gravity_info = _choose_gravity(camera, bodies, people, R, C_scaled, fps)
+    if chosen is not None and angle_deg(chosen.up, UP) > 0.0:
+        tilt = rotation_between(chosen.up, UP)
+        R, C = np.einsum("ij,fjk->fik", tilt, R), C @ tilt.T
+        if camera.gravity_aligned and scale_info.get("used_cue") == "floor":
+            # The scene's plane was not the floor: its camera height says nothing of the scale.
+            C_scaled, scale_info, scale_warnings = scale_camera(R, C, False)
         else:
-            C = C * scale
-            scale_info["scale"] = scale
+            C_scaled = C_scaled @ tilt.T
+        people = [_person_in_world(b, R, C_scaled, start) for b in bodies]
+        if chosen.name != "level":
+            warnings = [w for w in warnings if "camera is assumed level" not in w]
+    warnings += scale_warnings + gravity_info.pop("warnings")
+    C = C_scaled
     for b in bodies:
         warnings += [f"person_{b.track_id}: {w}" if len(bodies) > 1 else w for w in b.warnings]
-    people = [_person_in_world(b, R, C, start) for b in bodies]
-    if camera.static or not camera.gravity_aligned:
-        # No floor from the scene: the floor is where the people's feet go (all of them: more spread).
-        plane = floor_from_feet(np.concatenate([p.joints_world for p in people]))
-        if plane is not None:
-            tilt = rotation_between(plane[0], np.array([0.0, 0.0, 1.0]))
-            tilted = [_person_in_world(b, np.einsum("ij,fjk->fik", tilt, R), C @ tilt.T, start) for b in bodies]
-            height = float(np.median((C @ tilt.T)[:, 2])) - (floor_height_from_feet(tilted) or 0.0)
-            if height >= MIN_CAMERA_HEIGHT_M:
-                R, C, people = np.einsum("ij,fjk->fik", tilt, R), C @ tilt.T, tilted
-                warnings = [w for w in warnings if "camera is assumed level" not in w]
-                warnings.append("gravity and floor taken from the people's feet (no floor in the scene)")
-            else:
-                # Feet at one depth along similar rays fit a plane through the camera itself.
-                warnings.append(f"the people's feet fit a floor {height:.2f} m from the camera, which cannot be: "
-                                "the camera is assumed level")
-        elif camera.static:
-            warnings.append("the people did not move enough to find the floor's tilt: the camera is assumed level")
-    fps = float(source.fps or 30.0)
     result = Result(
         source=Source(video=str(video.resolve()), fps=fps, width=source.width, height=source.height,
                       frame_count=source.frame_count, frame_range=(start, end)),
@@ -299,15 +300,58 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
                   "scale": _scale_backend(scale_info["source"]), "body": body.backend, "world": "lite"},
         settings={k: v for k, v in asdict(options).items() if v is not None},
         warnings=warnings,
-        extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info)},
+        extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info),
+               "gravity": _jsonable(gravity_info)},
     )
-    floor = floor_height_from_feet(result.people)
+    planted = floor_of_planted_feet([(p.joints_world, p.frames) for p in result.people], fps)
+    floor = planted if planted is not None else floor_height_from_feet(result.people)
     if floor is not None:  # the floor the people stand on (one floor for all) is the one the animator sees
         shift_result_vertically(result, -floor)
         result.extra["floor_shift_m"] = -floor
     for person in result.people:
         smooth_root_and_plant(person, fps)
     return result
+
+
+def _choose_gravity(camera: CameraEstimate, bodies, people, R, C, fps: float):
+    """The up under which the people's planted feet share one floor (tram_engine.world.floor), among
+    the scene's floor plane, a plane through the feet, the camera held level and the upright people.
+    Returns (the chosen fit or None, diagnostics with their warnings)."""
+    candidates = [("scene floor", UP)] if camera.gravity_aligned else []
+    plane = floor_from_feet(np.concatenate([p.joints_world for p in people]))
+    if plane is not None:
+        candidates.append(("feet", plane[0]))
+    level = -R[:, :, 1].mean(axis=0)               # the cameras' average up (image up)
+    candidates.append(("level", level / np.linalg.norm(level)))
+    upright = people_up([p.joints_world for p in people])
+    if upright is not None:
+        candidates.append(("upright people", upright[0]))
+    chosen, fits = choose_up(candidates, [(p.joints_world, p.frames) for p in people], C, fps)
+    info = {"candidates": [{"name": f.name, "tilt_deg": angle_deg(f.up, UP), "on_floor": f.on_floor,
+                            "camera_height_m": f.camera_height, "planted": f.planted} for f in fits],
+            "warnings": []}
+    if chosen is None:
+        if camera.static:
+            info["warnings"].append("the people's feet were planted too rarely to find the floor's tilt: "
+                                    "the camera is assumed level")
+        return None, info
+    info["used"] = chosen.name
+    if chosen.name == "scene floor" or (chosen.name == "level" and not camera.gravity_aligned):
+        return chosen, info      # the camera stage's own premise, and its own warning
+    what = {"scene floor": "the scene's floor plane", "feet": "a plane through the people's feet",
+            "level": "the camera held level", "upright people": "the upright people"}[chosen.name]
+    first = fits[0]
+    if camera.gravity_aligned and chosen.name != "scene floor":
+        info["warnings"].append(
+            f"the scene's floor plane leaves the people's planted feet off one floor ({first.on_floor:.0%} within "
+            f"10 cm, camera {first.camera_height:.1f} m up): gravity is taken from {what} ({chosen.on_floor:.0%}, "
+            f"camera {chosen.camera_height:.1f} m up)")
+    elif chosen.name == "feet":
+        info["warnings"].append("gravity and floor taken from the people's feet (no floor in the scene)")
+    else:
+        info["warnings"].append(f"gravity taken from {what}: {chosen.on_floor:.0%} of the planted feet on one floor, "
+                                f"camera {chosen.camera_height:.1f} m up")
+    return chosen, info
 
 
 def _people_scale(cam_R, cam_C, body: BodyTrack, fps: float, floor_known: bool, height: float | None):

@@ -1,4 +1,5 @@
-"""The floor from the people's feet is refused when it would pass through the camera."""
+"""The floor from the people's feet is taken when the planted feet lie on it, and refused when it
+would pass through the camera."""
 
 from pathlib import Path
 from types import SimpleNamespace
@@ -8,20 +9,22 @@ import pytest
 
 from tram_engine.body.lite import BodyTrack
 from tram_engine.camera.base import CameraEstimate
-from tram_engine.pipeline import MIN_CAMERA_HEIGHT_M, ReconstructOptions, compose_world
+from tram_engine.pipeline import ReconstructOptions, compose_world
 from tram_engine.skeleton import template_rest_joints
+from tram_engine.world.floor import CAMERA_HEIGHT_M
 
 LEVEL = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])     # OpenCV camera axes in the Z-up world
 
 
 def _walker(track_id, frames, x, below: float, rise: float, rest):
-    """Upright in the camera frame, walking away from 4 to 7 m, its soles on the plane
-    y = below + rise * z (OpenCV axes, y down): with below 0 the plane holds the camera."""
+    """Upright in the camera frame, stepping away from 4 to 7 m (half a metre every 10 frames, so
+    its feet are planted between steps), its soles on the plane y = below + rise * z (OpenCV axes,
+    y down): with below 0 the plane holds the camera."""
     frames = np.asarray(frames)
     M = len(frames)
     R = np.tile(np.eye(3), (M, 24, 1, 1))
     R[:, 0] = np.diag([1.0, -1.0, -1.0])
-    z = np.linspace(4.0, 7.0, M)
+    z = 4.0 + 0.5 * (np.arange(M) // 10)
     sole = min(rest[j, 1] - h for j, h in {7: 0.07, 8: 0.07, 10: 0.02, 11: 0.02}.items())
     t = np.stack([np.full(M, x), below + rise * z + sole, z], 1)
     return BodyTrack(track_id, frames, R, t, rest, np.ones(M))
@@ -39,7 +42,9 @@ def _compose(below, rise):
 
 def test_a_floor_through_the_camera_is_refused():
     result = _compose(below=0.0, rise=0.15)     # a tilted plane through the camera
-    assert any("which cannot be: the camera is assumed level" in w for w in result.warnings)
+    fits = {f["name"]: f for f in result.extra["gravity"]["candidates"]}
+    assert fits["feet"]["on_floor"] == 1.0 and fits["feet"]["camera_height_m"] < CAMERA_HEIGHT_M[0]
+    assert result.extra["gravity"]["used"] != "feet"
     np.testing.assert_allclose(result.camera.R, np.tile(LEVEL, (60, 1, 1)), atol=1e-12)
 
 
@@ -47,7 +52,7 @@ def test_a_floor_below_the_camera_is_taken():
     result = _compose(below=1.5, rise=0.15)     # the same tilt, 1.5 m below the camera
     assert "gravity and floor taken from the people's feet (no floor in the scene)" in result.warnings
     assert np.median(result.camera.t[:, 2]) == pytest.approx(1.5 / np.hypot(1, 0.15), abs=0.03)
-    assert np.median(result.camera.t[:, 2]) >= MIN_CAMERA_HEIGHT_M
+    assert result.extra["gravity"]["used"] == "feet"
 
 
 def test_a_scale_cue_that_implies_impossible_motion_is_rejected():

@@ -1,0 +1,107 @@
+"""Which way is up: the cue under which every planted foot lies on one floor wins (world/floor.py)."""
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from tram_engine.body.lite import BodyTrack
+from tram_engine.camera.base import CameraEstimate
+from tram_engine.pipeline import ReconstructOptions, compose_world
+from tram_engine.skeleton import ABOVE_SOLE, forward_kinematics, template_rest_joints
+from tram_engine.world.upright import MIN_UPRIGHT_FRAMES, angle_deg, people_up, upright_axes
+
+LEVEL = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])     # OpenCV camera axes in the Z-up world
+UPRIGHT = LEVEL @ np.diag([1.0, -1.0, -1.0])                 # SMPL's y-up body standing in that world
+REST = template_rest_joints(1.75)
+
+
+def _rot_x(deg):
+    a = np.radians(deg)
+    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def _standing(track_id, frames, xy, cam_R, cam_C, bend_deg=0.0):
+    """A person standing still at world xy on the floor z = 0, seen by cameras (camera-to-world
+    cam_R, centres cam_C); bend_deg tilts the torso forward at the spine."""
+    frames = np.asarray(frames)
+    M = len(frames)
+    local = np.tile(np.eye(3), (M, 24, 1, 1))
+    local[:, 0] = UPRIGHT
+    local[:, 3] = _rot_x(bend_deg)
+    joints, _ = forward_kinematics(REST, local, np.zeros((M, 3)))
+    sole = min(joints[0, j, 2] - h for j, h in ABOVE_SOLE.items())
+    transl_world = np.tile([xy[0], xy[1], -sole], (M, 1))
+    R_cam = np.einsum("mji,mjk->mik", cam_R[frames], local[:, 0])
+    rotmats = local.copy()
+    rotmats[:, 0] = R_cam
+    J0 = REST[0]
+    transl_cam = np.einsum("mji,mj->mi", cam_R[frames], transl_world + J0 - cam_C[frames]) - J0
+    return BodyTrack(track_id, frames, rotmats, transl_cam, REST, np.ones(M))
+
+
+def _compose(camera, bodies, frames):
+    source = SimpleNamespace(fps=30.0, width=640, height=360, frame_count=frames)
+    return compose_world(camera, bodies, source, Path("street.mp4"), (0, frames), ReconstructOptions())
+
+
+def _body_axes_tilt(result):
+    return max(angle_deg(np.median(upright_axes(p.joints_world), axis=0), [0, 0, 1]) for p in result.people)
+
+
+def test_upright_axes_keep_straight_frames_only():
+    cam_R, cam_C = np.tile(LEVEL, (20, 1, 1)), np.zeros((20, 3))
+    straight = _standing(0, range(20), (0, 5), cam_R, cam_C).joints_cam()
+    bent = _standing(0, range(20), (0, 5), cam_R, cam_C, bend_deg=40).joints_cam()
+    axes = upright_axes(straight)
+    assert len(axes) == 20 and angle_deg(axes.mean(0), [0, -1, 0]) < 0.5     # image up in the camera
+    assert len(upright_axes(bent)) == 0
+    up, count = people_up([straight, bent])
+    assert count == 20 and angle_deg(up, [0, -1, 0]) < 0.5
+    assert people_up([straight[: MIN_UPRIGHT_FRAMES - 1]]) is None
+
+
+def test_upright_people_overrule_a_tilted_scene_floor():
+    """A walking camera whose scene plane was a slope 25 deg off, with three people standing on the
+    floor: under the slope their feet are at three heights, under the camera's own up (it looks
+    10 deg down) too, and a plane through their feet and the upright people put them on one floor.
+    The slope's camera height gives no scale, so the scale comes from the planted feet."""
+    F = 60
+    true_R = np.tile(LEVEL @ _rot_x(-10), (F, 1, 1))
+    true_C = np.stack([np.zeros(F), np.linspace(0, 2.0, F), np.full(F, 1.5)], 1)
+    spots = [(-0.8, 6), (0.8, 8), (0.0, 11)]
+    bodies = [_standing(k, range(F), xy, true_R, true_C) for k, xy in enumerate(spots)]
+    bad = _rot_x(25)
+    camera = CameraEstimate(R=np.einsum("ij,fjk->fik", bad, true_R), t=true_C @ bad.T, valid=np.ones(F, bool),
+                            static=False, intrinsics=np.array([800, 800, 320, 180.0]))
+    camera.gravity_aligned = True
+    result = _compose(camera, bodies, F)
+    fits = {f["name"]: f for f in result.extra["gravity"]["candidates"]}
+    assert result.extra["gravity"]["used"] in ("feet", "upright people")
+    assert fits["upright people"]["on_floor"] == 1.0 and fits["scene floor"]["on_floor"] < 0.5
+    assert fits["level"]["on_floor"] < 0.5
+    assert any(w.startswith("the scene's floor plane leaves the people's planted feet off one floor")
+               for w in result.warnings)
+    assert _body_axes_tilt(result) < 1.0
+    assert np.degrees(np.arcsin(np.median(result.camera.R[:, 2, 2]))) == pytest.approx(-10, abs=1.0)
+    assert result.extra["scale"]["used_cue"] == "planted_feet"
+    assert np.median(result.camera.t[:, 2]) == pytest.approx(1.5, abs=0.1)
+
+
+def test_a_static_camera_gets_its_pitch_from_the_floor_people_stand_on():
+    """Three people standing still at three depths: the camera looks 20 deg down, which puts their
+    feet at three heights if it is taken as level, and on one plane through their feet."""
+    F = 40
+    true_R = np.tile(LEVEL @ _rot_x(-20), (F, 1, 1))
+    C = np.tile([0.0, 0.0, 2.0], (F, 1))
+    bodies = [_standing(k, range(F), xy, true_R, C) for k, xy in enumerate([(-1.5, 4), (1.5, 6), (0, 9)])]
+    camera = CameraEstimate(R=np.tile(LEVEL, (F, 1, 1)), t=np.zeros((F, 3)), valid=np.ones(F, bool), static=True,
+                            intrinsics=np.array([800, 800, 320, 180.0]))
+    result = _compose(camera, bodies, F)
+    fits = {f["name"]: f for f in result.extra["gravity"]["candidates"]}
+    assert fits["level"]["on_floor"] < 0.5 and result.extra["gravity"]["used"] in ("feet", "upright people")
+    assert not any("assumed level" in w for w in result.warnings)
+    assert np.degrees(np.arcsin(result.camera.R[0, 2, 2])) == pytest.approx(-20, abs=1.0)
+    assert result.camera.t[0, 2] == pytest.approx(2.0, abs=0.05)
+    assert _body_axes_tilt(result) < 1.0

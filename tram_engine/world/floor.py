@@ -1,0 +1,90 @@
+"""Which way is up: the gravity under which the people's planted feet lie on one floor.
+
+Each cue for gravity fails somewhere on real footage: the scene's largest plane can be a wall or a
+slope (a runner came out leaning 30 degrees), a plane fitted to the feet of two people standing
+apart leaves its tilt about the line between them free, the camera is not always held level, and
+a monocular body's lean towards the camera is uncertain by 5-15 degrees. What holds for the right
+one: every planted foot of every person, at any place on the floor, is at the same height, and the
+camera is at a height a person can hold it. So each cue proposes an up, and the one whose floor
+the planted feet agree on best is kept; a cue earlier in the list wins unless a later one is
+clearly better.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..skeleton import ABOVE_SOLE
+from .contacts import CONTACT_SPEED_MPS, foot_speeds
+
+FOOT_JOINTS = tuple(ABOVE_SOLE)
+ON_FLOOR_M = 0.10            # a planted sole this close to the floor is on it
+MIN_PLANTED = 10             # fewer planted frames than this cannot judge a floor
+CLEARLY_BETTER = 0.10        # share of planted feet a later cue must add to win
+CAMERA_HEIGHT_M = (0.2, 4.0)  # outside this, a cue's floor is not one a camera films from
+
+
+@dataclass
+class FloorFit:
+    name: str
+    up: np.ndarray
+    on_floor: float          # share of planted soles within ON_FLOOR_M of the floor
+    floor_height: float      # along up, in the frame the joints were given in
+    camera_height: float
+    planted: int
+
+
+def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float):
+    """Per frame where the lowest foot is slow: (foot joint positions (K,3), their sole offsets (K,))."""
+    ankle_toe = np.asarray(FOOT_JOINTS)
+    offsets = np.array([ABOVE_SOLE[j] for j in FOOT_JOINTS])
+    heights = joints_world[:, ankle_toe, 2] - offsets
+    lowest = np.argmin(heights, axis=1)
+    speeds = foot_speeds(joints_world, frames, fps)        # (M,2): left (ankle, toe), right
+    side = np.isin(ankle_toe[lowest], (8, 11)).astype(int)
+    slow = speeds[np.arange(len(lowest)), side] < CONTACT_SPEED_MPS
+    rows = np.flatnonzero(slow)
+    return joints_world[rows, ankle_toe[lowest[rows]]], offsets[lowest[rows]]
+
+
+def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.ndarray,
+                    camera_centres: np.ndarray) -> FloorFit:
+    up = up / np.linalg.norm(up)
+    heights = soles @ up - offsets
+    floor = float(np.median(heights))
+    return FloorFit(name, up, float(np.mean(np.abs(heights - floor) <= ON_FLOOR_M)), floor,
+                    float(np.median(camera_centres @ up)) - floor, len(heights))
+
+
+def _pooled_soles(people_joints, fps: float):
+    picked = [planted_soles(j, f, fps) for j, f in people_joints if len(f) > 1]
+    if not picked:
+        return np.zeros((0, 3)), np.zeros(0)
+    return np.concatenate([p[0] for p in picked]), np.concatenate([p[1] for p in picked])
+
+
+def floor_of_planted_feet(people_joints: list[tuple[np.ndarray, np.ndarray]], fps: float) -> float | None:
+    """The floor's height (z): the median planted sole of all people, or None with too few."""
+    soles, offsets = _pooled_soles(people_joints, fps)
+    if len(soles) < MIN_PLANTED:
+        return None
+    return float(np.median(soles[:, 2] - offsets))
+
+
+def choose_up(candidates: list[tuple[str, np.ndarray]], people_joints: list[tuple[np.ndarray, np.ndarray]],
+              camera_centres: np.ndarray, fps: float) -> tuple[FloorFit | None, list[FloorFit]]:
+    """candidates: (name, up) in order of preference; people_joints: (joints_world, frames) per person.
+    Returns the chosen fit (None when too few feet are planted to judge) and every fit."""
+    soles, offsets = _pooled_soles(people_joints, fps)
+    if len(soles) < MIN_PLANTED:
+        return None, []
+    fits = [fit_floor_along(name, up, soles, offsets, camera_centres) for name, up in candidates]
+    lo, hi = CAMERA_HEIGHT_M
+    possible = [f for f in fits if lo <= f.camera_height <= hi] or fits
+    best = possible[0]
+    for fit in possible[1:]:
+        if fit.on_floor > best.on_floor + CLEARLY_BETTER:
+            best = fit
+    return best, fits
