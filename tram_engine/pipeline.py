@@ -272,7 +272,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
 
     C_scaled, scale_info, scale_warnings = scale_camera(R, C, camera.gravity_aligned)
     people = [_person_in_world(b, R, C_scaled, start) for b in bodies]
-    chosen, gravity_info = _choose_gravity(camera, bodies, people, R, C_scaled, fps)
+    chosen, gravity_info = _choose_gravity(camera, people, R, C_scaled, fps)
     if chosen is not None and angle_deg(chosen.up, UP) > 0.0:
         tilt = rotation_between(chosen.up, UP)
         R, C = np.einsum("ij,fjk->fik", tilt, R), C @ tilt.T
@@ -313,7 +313,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
     return result
 
 
-def _choose_gravity(camera: CameraEstimate, bodies, people, R, C, fps: float):
+def _choose_gravity(camera: CameraEstimate, people, R, C, fps: float):
     """The up under which the people's planted feet share one floor (tram_engine.world.floor), among
     the scene's floor plane, a plane through the feet, the camera held level and the upright people.
     Returns (the chosen fit or None, diagnostics with their warnings)."""
@@ -338,10 +338,10 @@ def _choose_gravity(camera: CameraEstimate, bodies, people, R, C, fps: float):
     info["used"] = chosen.name
     if chosen.name == "scene floor" or (chosen.name == "level" and not camera.gravity_aligned):
         return chosen, info      # the camera stage's own premise, and its own warning
-    what = {"scene floor": "the scene's floor plane", "feet": "a plane through the people's feet",
-            "level": "the camera held level", "upright people": "the upright people"}[chosen.name]
+    what = {"feet": "a plane through the people's feet", "level": "the camera held level",
+            "upright people": "the upright people"}[chosen.name]
     first = fits[0]
-    if camera.gravity_aligned and chosen.name != "scene floor":
+    if camera.gravity_aligned:
         info["warnings"].append(
             f"the scene's floor plane leaves the people's planted feet off one floor ({first.on_floor:.0%} within "
             f"10 cm, camera {first.camera_height:.1f} m up): gravity is taken from {what} ({chosen.on_floor:.0%}, "

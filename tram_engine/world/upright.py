@@ -4,8 +4,8 @@ A floor plane fitted to scene points can be a wall, a slope or a table, and one 
 of two people standing apart leaves its tilt about the line between them free. Upright people fix
 the tilt directly: the line from the ankles' midpoint to the neck points up wherever the torso and
 the legs are in line (not while crouching, dribbling or bending). The monocular body's lean towards
-the camera is uncertain by 5-10 degrees, so this cue corrects a gravity estimate only when the two
-disagree by more than that.
+the camera is uncertain by 5-15 degrees on real clips, so it is one candidate among others
+(tram_engine.world.floor), not the rule.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import numpy as np
 PELVIS, LEFT_ANKLE, RIGHT_ANKLE, NECK = 0, 7, 8, 12
 MAX_BEND_DEG = 15.0        # torso and legs within this angle: the person is upright
 MIN_UPRIGHT_FRAMES = 10
-DISAGREE_DEG = 15.0        # a gravity estimate further than this from the people's up is not trusted
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
