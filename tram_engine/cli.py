@@ -263,8 +263,15 @@ def _bench_real(args) -> int:
 
     if not args.data:
         raise ValueError("tram bench real needs --data DIR (a folder of videos or frame folders)")
+    from .pipeline import ReconstructOptions
+
+    def options():
+        return ReconstructOptions(backend=args.backend, models=args.models, depth_model=args.depth_model,
+                                  device=args.device, precision=args.precision, camera_backend=args.camera_backend,
+                                  body_backend=args.body_backend, people_backend=args.people_backend)
+
     runs = run_bench(args.data, end=args.end or None, work=args.work, pictures=args.pictures,
-                     log=lambda m: print(m, file=sys.stderr))
+                     log=lambda m: print(m, file=sys.stderr), options_factory=options)
     print(to_json(runs) if args.json else format_table(runs))
     if args.pictures:
         print(f"pictures in {args.pictures}", file=sys.stderr)
@@ -481,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=("zoedepth", "depth-anything-indoor", "depth-anything-outdoor", "none"))
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda", "mps"))
     p.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"))
+    for stage in ("people", "camera", "body"):
+        p.add_argument(f"--{stage}-backend", choices=("lite", "paper"),
+                       help=f"real: override --backend for the {stage} stage, as in `tram reconstruct`")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_bench)
 

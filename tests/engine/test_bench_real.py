@@ -58,3 +58,21 @@ def test_bench_real_without_data_says_so(tmp_path):
     done = subprocess.run([sys.executable, "-m", "tram_engine.cli", "bench", "real", "--data", str(tmp_path)],
                           capture_output=True, text=True, cwd=ROOT, timeout=3600)  # a hang guard only
     assert done.returncode == 2 and "no videos or frame folders" in done.stderr
+
+
+def test_bench_real_runs_the_backend_it_is_given(tmp_path):
+    """--backend and --people-backend reach `tram reconstruct`: with an empty models folder every
+    clip's row names the missing paper weights of each stage (the lite pipeline would have run)."""
+    clip = shared_data("videos_people", "mmpose_demo.mp4")
+    data = tmp_path / "clips"
+    data.mkdir()
+    (data / clip.name).symlink_to(clip)
+    models = tmp_path / "models"
+    models.mkdir()
+    cmd = [sys.executable, "-m", "tram_engine.cli", "bench", "real", "--data", str(data), "--json",
+           "--backend", "paper", "--models", str(models), "--people-backend", "paper"]
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=3600)  # a hang guard only
+    assert done.returncode == 0, done.stderr[-2000:]
+    (run,) = json.loads(done.stdout)
+    assert "DROID-SLAM's weights" in run["error"] and "VIMO's checkpoint" in run["error"]
+    assert "ViTDet COCO zoo" in run["error"]                # TRAM's people stage is opt-in
