@@ -157,3 +157,30 @@ def test_a_jump_stays_in_the_air(rng):
     assert lower[45] > 0.2           # root smoothing (TRAM's sigma 3) takes a few cm off the top
     assert np.abs(lower[:25]).max() < 0.03 and np.abs(lower[-25:]).max() < 0.03
     assert not person.contacts[40:50].any()
+
+
+def _ankle_x(person):
+    """The left ankle's x, and its linear trend (slope m/frame, intercept)."""
+    x = person.joints_world[:, 7, 0]
+    return x, np.polyfit(np.arange(len(x)), x, 1)
+
+
+def test_a_skating_stance_is_locked_and_a_steady_drift_is_kept(rng):
+    """A person standing still whose fitted body skates 6 cm back and forth at 1 Hz and drifts
+    0.2 m/s along x (a trend the camera path owns): the skating goes, the drift stays."""
+    n = 120
+    person = _standing_person(n, rng, 0.0, np.zeros(n))
+    t = np.arange(n) / 30.0
+    shift = np.column_stack([0.06 * np.sin(2 * np.pi * t) + 0.2 * t, np.zeros(n)])
+    person.joints_world[:, :, :2] += shift[:, None]
+    person.transl_world[:, :2] += shift
+    x, trend = _ankle_x(person)
+    skate_before = np.abs(x - np.polyval(trend, np.arange(n)))[20:100].max()
+    smooth_root_and_plant(person, fps=30.0)
+    x, trend_after = _ankle_x(person)
+    skate_after = np.abs(x - np.polyval(trend_after, np.arange(n)))[20:100].max()
+    assert skate_before > 0.055 and skate_after < 0.4 * skate_before
+    assert trend_after[0] * 30.0 == pytest.approx(0.2, abs=0.01)          # the drift is left
+    from tram_engine.world.contacts import check_consistency
+
+    assert check_consistency(person) < 1e-9

@@ -13,6 +13,8 @@ CONTACT_SPEED_MPS = 0.6
 SPEED_WINDOW_S = 1.0 / 3.0   # foot speed is measured over this span
 SNAP_LIMIT_M = 0.10          # a slow lowest foot this close to the floor is standing on it
 ROOT_SIGMA_FRAMES = 3.0      # TRAM's world-root smoothing
+LOCK_WINDOW_S = 1.0          # foot locking takes out the slide that changes within about this span
+LOCK_SMOOTHING_FRAMES = 1.5  # smoothed so a foot's frame-to-frame jitter does not shake the body
 SIDES = ((7, 10), (8, 11))   # (ankle, toe) for left and right
 
 
@@ -57,7 +59,8 @@ def foot_speeds(joints_world: np.ndarray, frames: np.ndarray, fps: float) -> np.
 
 def smooth_root_and_plant(person: PersonTrack, fps: float) -> None:
     """In place: TRAM's Gaussian smoothing of the world root, then vertical corrections that put the
-    lower foot on the floor wherever a foot is in contact (smoothed, so there are no pops)."""
+    lower foot on the floor wherever a foot is in contact (smoothed, so there are no pops), then
+    planted feet locked against sliding."""
     frames = person.frames
     root = person.joints_world[:, 0].copy()
     smoothed = root.copy()
@@ -82,7 +85,40 @@ def smooth_root_and_plant(person: PersonTrack, fps: float) -> None:
                 dz[run] = gaussian_filter1d(dz[run], 2.0, mode="nearest")
         person.joints_world[:, :, 2] += dz[:, None]
         person.transl_world[:, 2] += dz
+    lock_planted_feet(person, fps)
     person.contacts = foot_contacts(person.joints_world, frames, fps)
+
+
+def lock_planted_feet(person: PersonTrack, fps: float) -> None:
+    """In place: a planted foot does not slide. Wherever a foot is in contact on two consecutive
+    frames (the slower one, if both are), the body moves horizontally against that foot's slide. Only the part of that
+    correction that changes within about LOCK_WINDOW_S is kept (the drift over longer spans, and any
+    steady trend, stay as the camera saw them), so the body stays on the person in the picture."""
+    frames = person.frames
+    contacts = foot_contacts(person.joints_world, frames, fps)
+    speeds = np.where(contacts, foot_speeds(person.joints_world, frames, fps), np.inf)
+    side = np.where(contacts.any(axis=1), np.argmin(speeds, axis=1), -1)
+    feet = np.stack([person.joints_world[:, list(pair), :2].mean(axis=1) for pair in SIDES], axis=1)  # (M,2,2)
+    offset = np.zeros((len(frames), 2))
+    for run in frame_runs(frames):
+        n = run.stop - run.start
+        if n < 3:
+            continue
+        s, f, c = side[run], feet[run], contacts[run]
+        i = np.arange(1, n)
+        i = i[(s[i] >= 0) & c[i - 1, np.maximum(s[i], 0)]]       # the slower planted foot, planted before too
+        step = np.zeros((n, 2))
+        step[i] = -(f[i, s[i]] - f[i - 1, s[i]])
+        # A monocular foot jitters along the viewing ray frame to frame. On the walking pexels clip,
+        # unsmoothed locking made the projected root jump 3.6% of the width in one frame (1.0% at
+        # sigma 1.5, 0.5% at 3), while the share of frames with a planted foot fell 27 -> 20 -> 18%.
+        o = gaussian_filter1d(np.cumsum(step, axis=0), LOCK_SMOOTHING_FRAMES, axis=0, mode="nearest")
+        t = np.arange(n)
+        o -= np.polyval(np.polyfit(t, o, 1), t[:, None])
+        o -= gaussian_filter1d(o, LOCK_WINDOW_S * fps, axis=0, mode="nearest")
+        offset[run] = o
+    person.joints_world[:, :, :2] += offset[:, None]
+    person.transl_world[:, :2] += offset
 
 
 def check_consistency(person: PersonTrack) -> float:
