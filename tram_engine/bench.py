@@ -167,11 +167,13 @@ def bench_camera(gt, baseline: bool, focal_search: bool = True) -> list[dict]:
         align_to_gravity(est)            # what estimate_camera adds, so both rows time the same work
         seconds = time.perf_counter() - t0
         row = {"stage": label, "frames": len(frames), "seconds": seconds, "fps": len(frames) / seconds,
-               "static": est.static, "mapper": est.stats.get("mapper"), **_step_times(est)}
+               "static": est.static, "mapper": est.stats.get("mapper"), "motion": est.stats.get("motion_class"),
+               **_step_times(est)}
         if not est.static:
             row["focal_error_pct"] = 100 * abs(est.intrinsics[0] / K[0, 0] - 1)
             row["ate_m"] = ate(est.t, gt.cam_T)["rmse"]
-            row["focal_maps"] = len(est.stats["focal_trials"])
+            # A rotation-dominant camera takes its focal from the homographies, with no SfM trials.
+            row["focal_maps"] = len(est.stats.get("focal_trials", []))
         rows.append(row)
     return rows
 

@@ -87,3 +87,27 @@ def test_paper_rows_run_droid_from_the_models_folder(tmp_path):
         bench_paper_camera(_scene(SUITES["ci"][1]), PaperModels(str(tmp_path / "no_such_folder"), device="cpu"))
     rows = bench_paper_camera(_scene(SUITES["ci"][1]), PaperModels(str(tmp_path), device="cpu"))
     assert rows[0]["stage"] == "camera:paper" and rows[0]["static"] and rows[0]["frames"] == 48
+
+
+def test_camera_rows_of_a_panning_camera(monkeypatch):
+    """The rotation-dominant path makes no SfM focal trials: the bench row says so instead of
+    failing (`tram bench default` stopped at its pan scene and printed nothing)."""
+    from tram_engine.bench import Scene, _scene, bench_camera
+    from tram_engine.camera import lite
+
+    shared_data("human_motion", "amass_sample_human_body_prior", "amass_sample.npz")
+    gt = _scene(Scene("tiny-pan", "pan", 48, 320, 180))
+    searched = []
+    real_estimate = lite.estimate
+
+    def estimate(*args, **kwargs):
+        est = real_estimate(*args, **kwargs)
+        searched.append((kwargs.get("intrinsics") is None, est.stats.get("motion_class")))
+        return est
+
+    monkeypatch.setattr(lite, "estimate", estimate)
+    rows = {r["stage"]: r for r in bench_camera(gt, baseline=False)}
+    assert searched == [(False, "rotation"), (True, "rotation")]     # known intrinsics, then the search
+    row = rows["camera:focal-search"]
+    assert row["motion"] == "rotation" and row["focal_maps"] == 0 and row["focal_error_pct"] < 5
+    assert rows["camera:masked"]["motion"] == "rotation"
