@@ -84,6 +84,23 @@ def test_newcomer_with_other_colours_gets_a_new_identity():
     assert sorted(ids.values(), key=lambda v: min(v[0])) == [({0}, 40), ({2}, 40)]
 
 
+def test_someone_else_in_the_same_place_next_frame_is_not_the_track():
+    # A steps behind B in one frame (a crossing): B's box and keypoints fit A's track, its colours
+    # (a red shirt against a blue one) do not.
+    def shirt(first_bin):
+        hist = np.full(48, 0.001)
+        hist[first_bin:first_bin + 4] = 1.0
+        return hist / hist.sum()
+
+    tracker = Tracker(TrackerSettings())
+    for f in range(80):
+        pid, cx = (0, 300) if f < 40 else (2, 305)
+        box, kp = _person(cx, 300, 200)
+        tracker.update(f, box[None], kp[None], [shirt(0 if pid == 0 else 24)], [(f, pid)])
+    ids = _identities(tracker.finish())
+    assert sorted(ids.values(), key=lambda v: min(v[0])) == [({0}, 40), ({2}, 40)]
+
+
 def test_a_second_pose_on_one_body_joins_its_track():
     # Frames 30-69: the detector gives two poses of person 0 (a crouch it did not merge); from
     # frame 60 only the second one. One body, so one track over all 100 frames.

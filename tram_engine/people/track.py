@@ -2,12 +2,12 @@
 
 Per frame, detections (boxes, keypoints, an appearance vector) are matched to tracks in two
 rounds with the Hungarian method: first the tracks seen in the last few frames (box overlap with
-the predicted box, keypoint distance, appearance), then the lost tracks (predicted position and
-size, with a gate that widens with the time lost, and appearance: re-identification after an
-occlusion or after leaving the frame). A detection nobody claims starts a tentative track that
-needs `min_hits` detections in a row to be confirmed. At the end, short or ghost tracks are
-dropped, two tracks that followed one body at the same time are joined, and tracks are numbered
-by first appearance.
+the predicted box, keypoint distance, appearance, which also gates), then the lost tracks
+(predicted position and size, with a gate that widens with the time lost, and appearance:
+re-identification after an occlusion or after leaving the frame). A detection nobody claims
+starts a tentative track that needs `min_hits` detections in a row to be confirmed. At the end,
+short or ghost tracks are dropped, two tracks that followed one body at the same time are joined,
+and tracks are numbered by first appearance.
 """
 
 from __future__ import annotations
@@ -30,6 +30,10 @@ class TrackerSettings:
     max_lost_frames: int = 300     # how long a lost track can still be re-identified
     min_track_frames: int = 15     # shorter tracks are dropped as ghosts
     max_appearance_distance: float = 0.45   # Bhattacharyya distance for re-identification
+    # Frame to frame a body's colours change with its pose and the light (0.45 split a tennis
+    # player's track and a paraglider's); beyond this it is someone else.
+    max_match_appearance_distance: float = 0.7
+    appearance_weight: float = 1.5          # colour against box overlap and keypoints in a frame-to-frame match
     velocity_frames: int = 10      # at most this many frames of velocity are extrapolated
     # Two tracks whose boxes overlap (IoU) and share a centre (in body heights) in this share of
     # their common frames follow one body (two boxers in a clinch: centres 0.4-0.5 heights apart).
@@ -158,7 +162,12 @@ class Tracker:
         moved = t.keypoints[-1].copy()
         moved[:, :2] += shift
         kp_d = keypoint_distance(moved, kp, h)
-        return (1 - iou) + min(kp_d, 1.0) + 0.5 * bhattacharyya(t.appearance, app)
+        # Where two people overlap, boxes and keypoints fit either: the colours decide, and a body
+        # that looks unlike the track is not it, however well it overlaps.
+        colour = bhattacharyya(t.appearance, app)
+        if colour > self.settings.max_match_appearance_distance:
+            return INFEASIBLE
+        return (1 - iou) + min(kp_d, 1.0) + self.settings.appearance_weight * colour
 
     def _lost_cost(self, t: _Track, frame, box, kp, app) -> float:
         s = self.settings
