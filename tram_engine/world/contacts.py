@@ -91,9 +91,10 @@ def smooth_root_and_plant(person: PersonTrack, fps: float) -> None:
 
 def lock_planted_feet(person: PersonTrack, fps: float) -> None:
     """In place: a planted foot does not slide. Wherever a foot is in contact on two consecutive
-    frames (the slower one, if both are), the body moves horizontally against that foot's slide. Only the part of that
-    correction that changes within about LOCK_WINDOW_S is kept (the drift over longer spans, and any
-    steady trend, stay as the camera saw them), so the body stays on the person in the picture."""
+    frames (the slower one, if both are), the body moves horizontally against that foot's slide.
+    Only the part of that correction that changes within about LOCK_WINDOW_S is kept (the drift
+    over longer spans, and any steady trend, stay as the camera saw them), so the body stays on the
+    person in the picture."""
     frames = person.frames
     contacts = foot_contacts(person.joints_world, frames, fps)
     speeds = np.where(contacts, foot_speeds(person.joints_world, frames, fps), np.inf)
