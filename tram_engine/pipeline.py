@@ -43,6 +43,7 @@ BACKENDS = ("lite", "paper")
 
 
 UP = np.array([0.0, 0.0, 1.0])
+FEET_PLANE_SPREAD_M = 1.0     # two standard deviations of the feet across their narrow direction, to fix a tilt
 SPRINTER_MPS = 10.5           # a scale cue that makes the main person faster than this (p95) is impossible
 CAR_MPS = 30.0                # or that makes a filmed-by-hand camera faster than this
 
@@ -318,7 +319,8 @@ def _choose_gravity(camera: CameraEstimate, people, R, C, fps: float):
     the scene's floor plane, a plane through the feet, the camera held level and the upright people.
     Returns (the chosen fit or None, diagnostics with their warnings)."""
     candidates = [("scene floor", UP)] if camera.gravity_aligned else []
-    plane = floor_from_feet(np.concatenate([p.joints_world for p in people]))
+    # Feet along a line (one person walking straight) fit planes of any tilt about that line.
+    plane = floor_from_feet(np.concatenate([p.joints_world for p in people]), min_spread_m=FEET_PLANE_SPREAD_M)
     if plane is not None:
         candidates.append(("feet", plane[0]))
     level = -R[:, :, 1].mean(axis=0)               # the cameras' average up (image up)
