@@ -34,7 +34,7 @@ from .progress import NullReporter
 from .video import open_frames
 from .world import compose_person, floor_height_from_feet, shift_result_vertically
 from .world.contacts import floor_from_feet, smooth_root_and_plant
-from .world.floor import choose_up, floor_of_planted_feet
+from .world.floor import choose_up, feet_in_view, floor_of_planted_feet
 from .world.upright import angle_deg, people_up
 from .world.people_scale import scale_from_people
 
@@ -273,7 +273,8 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
 
     C_scaled, scale_info, scale_warnings = scale_camera(R, C, camera.gravity_aligned)
     people = [_person_in_world(b, R, C_scaled, start) for b in bodies]
-    chosen, gravity_info = _choose_gravity(camera, people, R, C_scaled, fps)
+    feet_seen = [feet_in_view(b.joints_cam(), camera.intrinsics, source.width, source.height) for b in bodies]
+    chosen, gravity_info = _choose_gravity(camera, people, feet_seen, R, C_scaled, fps)
     if chosen is not None and angle_deg(chosen.up, UP) > 0.0:
         tilt = rotation_between(chosen.up, UP)
         R, C = np.einsum("ij,fjk->fik", tilt, R), C @ tilt.T
@@ -304,7 +305,8 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info),
                "gravity": _jsonable(gravity_info)},
     )
-    planted = floor_of_planted_feet([(p.joints_world, p.frames) for p in result.people], fps)
+    planted = floor_of_planted_feet([(p.joints_world, p.frames, seen) for p, seen in zip(result.people, feet_seen)],
+                                    fps)
     floor = planted if planted is not None else floor_height_from_feet(result.people)
     if floor is not None:  # the floor the people stand on (one floor for all) is the one the animator sees
         shift_result_vertically(result, -floor)
@@ -314,7 +316,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
     return result
 
 
-def _choose_gravity(camera: CameraEstimate, people, R, C, fps: float):
+def _choose_gravity(camera: CameraEstimate, people, feet_seen, R, C, fps: float):
     """The up under which the people's planted feet share one floor (tram_engine.world.floor), among
     the scene's floor plane, a plane through the feet, the camera held level and the upright people.
     Returns (the chosen fit or None, diagnostics with their warnings)."""
@@ -328,7 +330,8 @@ def _choose_gravity(camera: CameraEstimate, people, R, C, fps: float):
     upright = people_up([p.joints_world for p in people])
     if upright is not None:
         candidates.append(("upright people", upright[0]))
-    chosen, fits = choose_up(candidates, [(p.joints_world, p.frames) for p in people], C, fps)
+    chosen, fits = choose_up(candidates, [(p.joints_world, p.frames, seen) for p, seen in zip(people, feet_seen)],
+                             C, fps)
     info = {"candidates": [{"name": f.name, "tilt_deg": angle_deg(f.up, UP), "on_floor": f.on_floor,
                             "camera_height_m": f.camera_height, "planted": f.planted} for f in fits],
             "warnings": []}

@@ -33,7 +33,7 @@ def _walker(track_id, frames, x, below: float, rise: float, rest):
 def _compose(below, rise):
     F = 60
     camera = CameraEstimate(R=np.tile(LEVEL, (F, 1, 1)), t=np.zeros((F, 3)), valid=np.ones(F, bool), static=True,
-                            intrinsics=np.array([800, 800, 320, 180.0]))
+                            intrinsics=np.array([200, 200, 320, 180.0]))   # wide: the feet are in view
     rest = template_rest_joints(1.75)
     bodies = [_walker(1, range(F), -1.0, below, rise, rest), _walker(2, range(F), 1.0, below, rise, rest)]
     source = SimpleNamespace(fps=30.0, width=640, height=360, frame_count=F)

@@ -10,6 +10,7 @@ from tram_engine.body.lite import BodyTrack
 from tram_engine.camera.base import CameraEstimate
 from tram_engine.pipeline import ReconstructOptions, compose_world
 from tram_engine.skeleton import ABOVE_SOLE, forward_kinematics, template_rest_joints
+from tram_engine.world.floor import feet_in_view, floor_of_planted_feet
 from tram_engine.world.upright import MIN_UPRIGHT_FRAMES, angle_deg, people_up, upright_axes
 
 LEVEL = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])     # OpenCV camera axes in the Z-up world
@@ -105,3 +106,22 @@ def test_a_static_camera_gets_its_pitch_from_the_floor_people_stand_on():
     assert np.degrees(np.arcsin(result.camera.R[0, 2, 2])) == pytest.approx(-20, abs=1.0)
     assert result.camera.t[0, 2] == pytest.approx(2.0, abs=0.05)
     assert _body_axes_tilt(result) < 1.0
+
+
+def test_feet_out_of_the_picture_do_not_vote_for_the_floor():
+    """Two people standing on z = 0 before a level camera 1.5 m up; the near one's feet are below
+    the frame's edge and the pose model put them 0.6 m too low. Only the seen feet place the floor."""
+    F = 30
+    cam_R, C = np.tile(LEVEL, (F, 1, 1)), np.tile([0.0, 0.0, 1.5], (F, 1))
+    far = _standing(0, range(F), (0.5, 8), cam_R, C)
+    near = _standing(1, range(F), (-0.3, 2), cam_R, C)
+    K, W, H = np.array([500, 500, 320, 180.0]), 640, 360
+    seen = [feet_in_view(b.joints_cam(), K, W, H) for b in (far, near)]
+    assert seen[0].all() and not seen[1].any()          # 1.5 m down at 2 m: 375 px under the centre
+    people = []
+    for b, drop in ((far, 0.0), (near, 0.6)):
+        joints = np.einsum("mij,mkj->mki", cam_R, b.joints_cam()) + C[:, None]
+        joints[:, :, 2] -= drop
+        people.append((joints, b.frames))
+    assert floor_of_planted_feet(people, 30.0) == pytest.approx(-0.3, abs=0.02)     # the two averaged
+    assert floor_of_planted_feet([(*p, s) for p, s in zip(people, seen)], 30.0) == pytest.approx(0.0, abs=0.01)

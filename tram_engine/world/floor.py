@@ -36,8 +36,22 @@ class FloorFit:
     planted: int
 
 
-def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float):
-    """Per frame where the lowest foot is slow: (foot joint positions (K,3), their sole offsets (K,))."""
+def feet_in_view(joints_cam: np.ndarray, intrinsics, width: int, height: int, margin: float = 0.02) -> np.ndarray:
+    """(M,) bool: every foot joint of the frame projects inside the picture. A foot the camera did not
+    see (cut off by the frame's edge) was placed by the pose model's guess, and does not vote for
+    the floor."""
+    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    feet = joints_cam[:, list(FOOT_JOINTS)]
+    z = np.maximum(feet[..., 2], 1e-6)
+    u, v = fx * feet[..., 0] / z + cx, fy * feet[..., 1] / z + cy
+    mu, mv = margin * width, margin * height
+    inside = (u >= mu) & (u <= width - mu) & (v >= mv) & (v <= height - mv) & (feet[..., 2] > 0)
+    return inside.all(axis=1)
+
+
+def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen: np.ndarray | None = None):
+    """Per frame where the lowest foot is slow (and, given `seen`, in view): (foot joint positions
+    (K,3), their sole offsets (K,))."""
     ankle_toe = np.asarray(FOOT_JOINTS)
     offsets = np.array([ABOVE_SOLE[j] for j in FOOT_JOINTS])
     heights = joints_world[:, ankle_toe, 2] - offsets
@@ -45,7 +59,7 @@ def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float):
     speeds = foot_speeds(joints_world, frames, fps)        # (M,2): left (ankle, toe), right
     side = np.isin(ankle_toe[lowest], (8, 11)).astype(int)
     slow = speeds[np.arange(len(lowest)), side] < CONTACT_SPEED_MPS
-    rows = np.flatnonzero(slow)
+    rows = np.flatnonzero(slow if seen is None else slow & seen)
     return joints_world[rows, ankle_toe[lowest[rows]]], offsets[lowest[rows]]
 
 
@@ -59,7 +73,8 @@ def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.nd
 
 
 def _pooled_soles(people_joints, fps: float):
-    picked = [planted_soles(j, f, fps) for j, f in people_joints if len(f) > 1]
+    """people_joints: (joints_world, frames) or (joints_world, frames, seen) per person."""
+    picked = [planted_soles(*person[:2], fps, *person[2:]) for person in people_joints if len(person[1]) > 1]
     if not picked:
         return np.zeros((0, 3)), np.zeros(0)
     return np.concatenate([p[0] for p in picked]), np.concatenate([p[1] for p in picked])
