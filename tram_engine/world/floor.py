@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..skeleton import ABOVE_SOLE
-from .contacts import CONTACT_SPEED_MPS, foot_speeds
+from .contacts import CONTACT_SPEED_MPS, SIDES, foot_speeds
 
 FOOT_JOINTS = tuple(ABOVE_SOLE)
 ON_FLOOR_M = 0.10            # a planted sole this close to the floor is on it
@@ -31,8 +31,7 @@ class FloorFit:
     name: str
     up: np.ndarray
     on_floor: float          # share of planted soles within ON_FLOOR_M of the floor
-    floor_height: float      # along up, in the frame the joints were given in
-    camera_height: float
+    camera_height: float     # above that floor
     planted: int
 
 
@@ -57,7 +56,7 @@ def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen
     heights = joints_world[:, ankle_toe, 2] - offsets
     lowest = np.argmin(heights, axis=1)
     speeds = foot_speeds(joints_world, frames, fps)        # (M,2): left (ankle, toe), right
-    side = np.isin(ankle_toe[lowest], (8, 11)).astype(int)
+    side = np.isin(ankle_toe[lowest], SIDES[1]).astype(int)
     slow = speeds[np.arange(len(lowest)), side] < CONTACT_SPEED_MPS
     rows = np.flatnonzero(slow if seen is None else slow & seen)
     return joints_world[rows, ankle_toe[lowest[rows]]], offsets[lowest[rows]]
@@ -68,7 +67,7 @@ def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.nd
     up = up / np.linalg.norm(up)
     heights = soles @ up - offsets
     floor = float(np.median(heights))
-    return FloorFit(name, up, float(np.mean(np.abs(heights - floor) <= ON_FLOOR_M)), floor,
+    return FloorFit(name, up, float(np.mean(np.abs(heights - floor) <= ON_FLOOR_M)),
                     float(np.median(camera_centres @ up)) - floor, len(heights))
 
 
