@@ -79,7 +79,7 @@ def _pooled_soles(people_joints, fps: float):
     return np.concatenate([p[0] for p in picked]), np.concatenate([p[1] for p in picked])
 
 
-def floor_of_planted_feet(people_joints: list[tuple[np.ndarray, np.ndarray]], fps: float) -> float | None:
+def floor_of_planted_feet(people_joints: list[tuple], fps: float) -> float | None:
     """The floor's height (z): the median planted sole of all people, or None with too few."""
     soles, offsets = _pooled_soles(people_joints, fps)
     if len(soles) < MIN_PLANTED:
@@ -87,10 +87,12 @@ def floor_of_planted_feet(people_joints: list[tuple[np.ndarray, np.ndarray]], fp
     return float(np.median(soles[:, 2] - offsets))
 
 
-def choose_up(candidates: list[tuple[str, np.ndarray]], people_joints: list[tuple[np.ndarray, np.ndarray]],
+def choose_up(candidates: list[tuple[str, np.ndarray]], people_joints: list[tuple],
               camera_centres: np.ndarray, fps: float) -> tuple[FloorFit | None, list[FloorFit]]:
-    """candidates: (name, up) in order of preference; people_joints: (joints_world, frames) per person.
-    Returns the chosen fit (None when too few feet are planted to judge) and every fit."""
+    """candidates: (name, up) in order of preference; people_joints: (joints_world, frames) or
+    (joints_world, frames, feet seen) per person. Returns the chosen fit (None when too few feet
+    are planted to judge) and every fit. When no cue puts the camera at a possible height, all
+    compete (the camera-height check then says so)."""
     soles, offsets = _pooled_soles(people_joints, fps)
     if len(soles) < MIN_PLANTED:
         return None, []
