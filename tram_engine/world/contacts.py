@@ -111,8 +111,8 @@ def lock_planted_feet(person: PersonTrack, fps: float) -> None:
         step = np.zeros((n, 2))
         step[i] = -(f[i, s[i]] - f[i - 1, s[i]])
         # A monocular foot jitters along the viewing ray frame to frame. On the walking pexels clip,
-        # unsmoothed locking made the projected root jump 3.6% of the width in one frame (1.0% at
-        # sigma 1.5, 0.5% at 3), while the share of frames with a planted foot fell 27 -> 20 -> 18%.
+        # locking without this smoothing made the projected root jump 3.6% of the width in one
+        # frame; with it the jump is 0.5%, and 23% of frames have a planted foot (13% unlocked).
         o = gaussian_filter1d(np.cumsum(step, axis=0), LOCK_SMOOTHING_FRAMES, axis=0, mode="nearest")
         t = np.arange(n)
         o -= np.polyval(np.polyfit(t, o, 1), t[:, None])
