@@ -1,9 +1,9 @@
 """The crossing preset: people whose paths cross in front of a static camera, one passing in front."""
 
 import numpy as np
-import pytest
 
-from tram_engine.synth.motion import motion_file
+from conftest import shared_data
+from tram_engine.synth.motion import CLIPS, motion_file
 from tram_engine.synth.plan import build_plan
 from tram_engine.synth.settings import SynthSettings
 
@@ -11,11 +11,8 @@ from tram_engine.synth.settings import SynthSettings
 def test_crossing_preset_people_cross_and_one_passes_in_front():
     s = SynthSettings(seed=0, preset="crossing", num_people=3)
     assert s.frames == 120
-    try:
-        motion = motion_file(s.motion)
-    except FileNotFoundError as exc:      # the mocap clip is shared data, as for the rendered scenes
-        pytest.skip(str(exc))
-    plan = build_plan(s, motion)
+    shared_data(*CLIPS[s.motion])          # the mocap clip is shared data, as for the rendered scenes
+    plan = build_plan(s, motion_file(s.motion))
     assert np.ptp(plan.cam_T, axis=0).max() == 0                     # a static camera
     uvz = []
     for person in plan.people:

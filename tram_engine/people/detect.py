@@ -20,11 +20,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .boxes import box_iou
+from .boxes import VISIBLE, box_iou, keypoint_distance
 from .bundle import import_mediapipe, pose_bundle
 
 WORK_LONG_SIDE = 1280        # frames are handed to mediapipe at most this large
-VISIBLE = 0.3                # landmark visibility that counts as seen
 SEED_CROP_FACTOR = 1.8       # seeded crop side, in predicted box heights
 MIN_CROP_PX = 160
 TILE_OVERLAP = 0.4
@@ -85,11 +84,7 @@ def close_to(pose: Detection, seed, reach: float = 0.25) -> bool:
     """A pose found where a track was predicted is that person, not someone passing in front: its
     keypoints lie near the predicted ones (median within `reach` body heights)."""
     coco = pose.landmarks[list(COCO_IN_BLAZEPOSE)]
-    both = (seed.keypoints[:, 2] > VISIBLE) & (coco[:, 2] > VISIBLE)
-    if both.sum() < 4:
-        return False
-    height = max(seed.box[3] - seed.box[1], 1.0)
-    return float(np.median(np.linalg.norm(seed.keypoints[both, :2] - coco[both, :2], axis=1))) < reach * height
+    return keypoint_distance(seed.keypoints, coco, seed.box[3] - seed.box[1]) < reach
 
 
 def merge_duplicates(dets: list[Detection]) -> list[Detection]:

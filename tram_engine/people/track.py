@@ -17,8 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .boxes import box_iou
-from .detect import VISIBLE
+from .boxes import box_iou, keypoint_distance
 
 INFEASIBLE = 1e6
 
@@ -83,14 +82,6 @@ def bhattacharyya(a: np.ndarray | None, b: np.ndarray | None) -> float:
         return 0.5
     bc = np.sum(np.sqrt(a / a.sum() * b / b.sum()))
     return float(np.sqrt(max(0.0, 1.0 - bc)))
-
-
-def keypoint_distance(a: np.ndarray, b: np.ndarray, height: float) -> float:
-    """Median distance of the keypoints seen in both, in body heights (1 where too few are shared)."""
-    both = (a[:, 2] > VISIBLE) & (b[:, 2] > VISIBLE)
-    if both.sum() < 4:
-        return 1.0
-    return float(np.median(np.linalg.norm(a[both, :2] - b[both, :2], axis=1)) / max(height, 1.0))
 
 
 class Tracker:

@@ -16,10 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..skeleton import ABOVE_SOLE
 from .contacts import CONTACT_SPEED_MPS, SIDES, foot_speeds
+from .people_scale import ABOVE_SOLE_M, FOOT_JOINTS
 
-FOOT_JOINTS = tuple(ABOVE_SOLE)
 ON_FLOOR_M = 0.10            # a planted sole this close to the floor is on it
 MIN_PLANTED = 10             # fewer planted frames than this cannot judge a floor
 CLEARLY_BETTER = 0.10        # share of planted feet a later cue must add to win
@@ -52,14 +51,13 @@ def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen
     """Per frame where the lowest foot is slow (and, given `seen`, in view): (foot joint positions
     (K,3), their sole offsets (K,))."""
     ankle_toe = np.asarray(FOOT_JOINTS)
-    offsets = np.array([ABOVE_SOLE[j] for j in FOOT_JOINTS])
-    heights = joints_world[:, ankle_toe, 2] - offsets
+    heights = joints_world[:, ankle_toe, 2] - ABOVE_SOLE_M
     lowest = np.argmin(heights, axis=1)
     speeds = foot_speeds(joints_world, frames, fps)        # (M,2): left (ankle, toe), right
     side = np.isin(ankle_toe[lowest], SIDES[1]).astype(int)
     slow = speeds[np.arange(len(lowest)), side] < CONTACT_SPEED_MPS
     rows = np.flatnonzero(slow if seen is None else slow & seen)
-    return joints_world[rows, ankle_toe[lowest[rows]]], offsets[lowest[rows]]
+    return joints_world[rows, ankle_toe[lowest[rows]]], ABOVE_SOLE_M[lowest[rows]]
 
 
 def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.ndarray,
