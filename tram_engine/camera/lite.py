@@ -28,6 +28,7 @@ from ..geometry import matrix_to_quat, quat_to_matrix
 from ..progress import NullReporter
 from .base import CameraEstimate
 from .keyframes import select_keyframes
+from .overlay import screen_fixed_mask
 from .rotation import ZOOM_FACTOR, analyse, chain_rotations, focal_from_homographies
 
 log = logging.getLogger(__name__)
@@ -73,6 +74,12 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
     try:
         images, grays, small_masks, scale, src_size = _prepare(frames, masks, options, work, reporter)
         n = len(grays)
+        overlay = screen_fixed_mask(grays, small_masks)
+        overlay_share = 0.0 if overlay is None else float(overlay.mean())
+        if overlay is not None:
+            small_masks = [overlay if m is None else np.maximum(m, overlay)
+                           for m in (small_masks or [None] * n)]
+            reporter.progress("camera", 0, n, f"screen overlay masked ({overlay.mean():.1%} of the image)")
         W0, H0 = src_size
         if intrinsics is not None:
             K0 = np.asarray(intrinsics, dtype=np.float64)
@@ -89,7 +96,8 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         if selection.static:
             est = _static_estimate(n, K0, focal_source if focal_source == "user" else "default", start)
             est.image_size = (W0, H0)
-            est.stats = {"static_motion_px": selection.max_motion_px, "seconds_total": time.perf_counter() - t0}
+            est.stats = {"static_motion_px": selection.max_motion_px, "overlay_share": overlay_share,
+                         "seconds_total": time.perf_counter() - t0}
             reporter.progress("camera", n, n, "static camera")
             return est
         kf = selection.keyframes
@@ -98,7 +106,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             est = _rotation_estimate(grays, small_masks, K0 * scale, search, focal_source, motion, kf, reporter)
             est.intrinsics = est.intrinsics / scale
             est.start, est.image_size = start, (W0, H0)
-            est.stats.update(seconds_total=time.perf_counter() - t0, process_scale=scale,
+            est.stats.update(seconds_total=time.perf_counter() - t0, process_scale=scale, overlay_share=overlay_share,
                              focal_px=float(est.intrinsics[0]))
             return est
         if search:
@@ -168,7 +176,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         if invalid:
             est.warnings.append(f"{invalid} of {n} frames could not be registered and hold interpolated poses")
         est.stats = {
-            "motion_class": "general",
+            "motion_class": "general", "overlay_share": overlay_share,
             "parallax_px": None if motion is None else motion.median_parallax_px,
             "frames": n, "keyframes": len(kf), "registered_keyframes": len(kf_obs), "points": len(points),
             "reprojection_px": float(rec.compute_mean_reprojection_error()), "mapper": mapper, "maps": maps,
