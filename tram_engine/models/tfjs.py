@@ -15,6 +15,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -135,18 +136,32 @@ def _hw(node: dict, key: str) -> tuple[int, int]:
     return v[1], v[2]
 
 
+_TORCH_WEIGHTS: dict[int, tuple] = {}      # id(weight) -> (a weak reference to it, torch weight, groups)
+
+
+def _torch_weight(w: torch.Tensor, depthwise: bool) -> tuple[torch.Tensor, int]:
+    """HWIO (depthwise: H, W, in, multiplier) -> torch's OIHW, channels-last, and the group count;
+    made once per weight tensor (a graph's weights are constants, converted every call otherwise)."""
+    cached = _TORCH_WEIGHTS.get(id(w))
+    if cached is None or cached[0]() is not w:
+        kh, kw = w.shape[0], w.shape[1]
+        if depthwise:
+            # output channel c * multiplier + m, as torch's grouped convolution orders them
+            weight, groups = w.reshape(kh, kw, -1).permute(2, 0, 1).unsqueeze(1), w.shape[2]
+        else:
+            weight, groups = w.permute(3, 2, 0, 1), 1
+        cached = (weakref.ref(w, lambda _, key=id(w): _TORCH_WEIGHTS.pop(key, None)),
+                  weight.contiguous(memory_format=torch.channels_last), groups)
+        _TORCH_WEIGHTS[id(w)] = cached
+    return cached[1], cached[2]
+
+
 def conv2d(x: torch.Tensor, w: torch.Tensor, node: dict, depthwise: bool = False, bias=None) -> torch.Tensor:
     """x NHWC, w HWIO (depthwise: H, W, in, multiplier) -> NHWC, plus bias (C,) if given."""
     stride, dilation = _hw(node, "strides"), _hw(node, "dilations")
     kh, kw = w.shape[0], w.shape[1]
     xc, pad = _as_nchw(x, _padding(x, node, (kh, kw), stride, dilation))
-    if depthwise:
-        # output channel c * multiplier + m, as torch's grouped convolution orders them
-        weight = w.reshape(kh, kw, -1).permute(2, 0, 1).unsqueeze(1)
-        groups = w.shape[2]
-    else:
-        weight, groups = w.permute(3, 2, 0, 1), 1
-    weight = weight.contiguous(memory_format=torch.channels_last)
+    weight, groups = _torch_weight(w, depthwise)
     y = F.conv2d(xc, weight, bias, stride=stride, padding=pad, dilation=dilation, groups=groups)
     return y.permute(0, 2, 3, 1)
 
@@ -165,9 +180,9 @@ def _fused(y: torch.Tensor, ops: list, node: dict, args) -> torch.Tensor:
         if op == "BiasAdd":
             y = y + next(extra)
         elif op == "Relu":
-            y = torch.relu(y)
+            y = torch.relu_(y)
         elif op == "Relu6":
-            y = torch.clamp(y, 0.0, 6.0)
+            y = y.clamp_(0.0, 6.0)
         elif op == "LeakyRelu":
             y = F.leaky_relu(y, _attr(node, "leakyrelu_alpha", 0.2))
         elif op == "Prelu":
