@@ -83,3 +83,34 @@ def test_importing_mediapipe_leaves_no_blocked_module_behind():
     assert all(sys.modules.get(name, 0) is not None for name in ("jax", "sounddevice", "sentencepiece"))
     image = np.full((60, 80, 3), 128, np.uint8)
     assert crop(image, (40, 30), 0.2, size=16).shape == (3, 16, 16)
+
+
+def _standing_figure(cx, top, h, vis=0.9):
+    """BlazePose's 33 landmarks of a person standing upright, facing the camera."""
+    rows = {0: 0.05, 11: 0.2, 12: 0.2, 13: 0.35, 14: 0.35, 15: 0.5, 16: 0.5, 23: 0.5, 24: 0.5,
+            25: 0.75, 26: 0.75, 27: 0.95, 28: 0.95, 29: 1.0, 30: 1.0, 31: 1.0, 32: 1.0}
+    lm = np.zeros((33, 3))
+    for i in range(33):
+        side = 0 if i == 0 else (-1 if i % 2 else 1)
+        lm[i] = (cx + side * 0.1 * h, top + rows.get(i, 0.05 if i < 11 else 0.5) * h, vis)
+    return lm
+
+
+def test_a_pixel_two_masks_claim_goes_to_the_nearer_skeleton():
+    from tram_engine.people.lite import paint_labels
+
+    size = (200, 120)
+    # A's mask spills over B standing beside her, and more surely than B's own mask.
+    mask_a = np.zeros((120, 200), np.float32)
+    mask_a[8:115, 40:140] = 0.9
+    mask_b = np.zeros((120, 200), np.float32)
+    mask_b[8:115, 100:140] = 0.6
+    a = Detection(_standing_figure(60, 10, 100), np.zeros((33, 3)), mask_a, "full")
+    b = Detection(_standing_figure(120, 10, 100), np.zeros((33, 3)), mask_b, "full")
+    labels = paint_labels([a, b], size, 1.0)
+    assert (labels[8:115, 40:100] == 1).all()          # A's own, uncontested
+    assert (labels[8:115, 100:140] == 2).all()         # contested: B's skeleton is the nearer
+    assert (labels[:, 140:] == 0).all() and (labels[:, :40] == 0).all()
+    # Masks at another size: the landmarks are scaled with them.
+    half = paint_labels([a, b], (100, 60), 0.5)
+    assert (half[10:55, 52:70] == 2).all() and (half[10:55, 22:48] == 1).all()

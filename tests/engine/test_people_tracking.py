@@ -84,6 +84,22 @@ def test_newcomer_with_other_colours_gets_a_new_identity():
     assert sorted(ids.values(), key=lambda v: min(v[0])) == [({0}, 40), ({2}, 40)]
 
 
+def test_a_person_back_on_her_predicted_box_after_a_short_occlusion_keeps_her_track():
+    # Hidden for 6 frames behind someone, she comes back where she was going, her torso's colours
+    # still half the occluder's (0.48 from her own): the same person, not a newcomer. The same
+    # colours on someone 2 s later, or far from where she was, would be someone else.
+    half_hidden = 0.2 * _colour(0) + 0.8 * _colour(2)
+    tracker = Tracker(TrackerSettings())
+    for f in range(90):
+        if 40 <= f < 46:
+            tracker.update(f, np.zeros((0, 4)), np.zeros((0, 33, 3)), [], [])
+            continue
+        box, kp = _person(300 + 2 * f, 300, 200)
+        tracker.update(f, box[None], kp[None], [_colour(0) if f < 40 else half_hidden], [(f, 0)])
+    ids = _identities(tracker.finish())
+    assert list(ids.values()) == [({0}, 84)]
+
+
 def test_someone_else_in_the_same_place_next_frame_is_not_the_track():
     # A steps behind B in one frame (a crossing): B's box and keypoints fit A's track, its colours
     # (a red shirt against a blue one) do not.

@@ -49,6 +49,54 @@ def torso_histogram(rgb: np.ndarray, landmarks: np.ndarray, box: np.ndarray) -> 
     return hist / max(hist.sum(), 1.0)
 
 
+# BlazePose landmark pairs drawn as a body's skeleton: torso, arms, legs, feet, nose to shoulders.
+LIMBS = ((11, 12), (23, 24), (11, 23), (12, 24), (11, 13), (13, 15), (12, 14), (14, 16), (23, 25), (25, 27),
+         (24, 26), (26, 28), (27, 29), (29, 31), (27, 31), (28, 30), (30, 32), (28, 32), (0, 11), (0, 12))
+
+
+def _skeleton_distance(landmarks: np.ndarray, size: tuple, scale: float) -> np.ndarray:
+    """Distance of every mask pixel from the pose's visible limbs, in the pose's body heights."""
+    W, H = size
+    canvas = np.full((H, W), 255, np.uint8)
+    pts = landmarks[:, :2] * scale
+    seen = landmarks[:, 2] > 0.5
+    for a, b in LIMBS:
+        if seen[a] and seen[b]:
+            cv2.line(canvas, tuple(int(v) for v in np.round(pts[a])), tuple(int(v) for v in np.round(pts[b])), 0, 1)
+    if canvas.all():
+        return np.full((H, W), np.inf, np.float32)
+    height = max(float(np.ptp(pts[seen, 1])), 1.0)
+    return cv2.distanceTransform(canvas, cv2.DIST_L2, 3) / height
+
+
+def paint_labels(dets, size: tuple, scale: float) -> np.ndarray:
+    """Each pose's mask as its label (n + 1) at `size`; scale takes work pixels to mask pixels.
+    A pixel that several masks claim goes to the pose whose skeleton is nearest: a pose model's mask
+    spills onto a person beside or behind, often more surely than that person's own mask, and the
+    most probable mask took both (a track then held two dancers at once)."""
+    labels = np.zeros((size[1], size[0]), np.uint8)
+    best = np.full(labels.shape, MASK_THRESHOLD, np.float32)
+    claims = []
+    for n, d in enumerate(dets):
+        if d.mask is None:
+            continue
+        prob = cv2.resize(d.mask, size, interpolation=cv2.INTER_LINEAR)
+        win = prob > best
+        labels[win] = n + 1
+        best[win] = prob[win]
+        claims.append((n, prob > MASK_THRESHOLD))
+    if len(claims) < 2:
+        return labels
+    contested = np.sum([c for _, c in claims], axis=0) >= 2
+    if contested.any():
+        distance = np.stack([np.where(c, _skeleton_distance(dets[n].landmarks, size, scale), np.inf)
+                             for n, c in claims])
+        owner = np.array([n + 1 for n, _ in claims], np.uint8)[np.argmin(distance, axis=0)]
+        judged = contested & np.isfinite(distance.min(axis=0))    # else the most probable mask keeps it
+        labels[judged] = owner[judged]
+    return labels
+
+
 def resolve_detector(detector: str = "auto", models_dir=None) -> tuple[str, str | None]:
     """(the person finder that will run, or "blazepose" for none; a warning or None), from the files
     installed, without loading anything. "auto": the default finder where its files are installed,
@@ -114,14 +162,7 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
             predicted = track.predicted_poses(index)
             dets = detector.detect(rgb, [b / to_source for b, _ in predicted],
                                    [np.column_stack([kp[:, :2] / to_source, kp[:, 2]]) for _, kp in predicted])
-            labels = np.zeros((mask_size[1], mask_size[0]), np.uint8)
-            best = np.full(labels.shape, MASK_THRESHOLD, np.float32)
-            for n, d in enumerate(dets):
-                if d.mask is not None:
-                    prob = cv2.resize(d.mask, mask_size, interpolation=cv2.INTER_LINEAR)
-                    win = prob > best
-                    labels[win] = n + 1
-                    best[win] = prob[win]
+            labels = paint_labels(dets, mask_size, mask_size[0] / detector.work_size[0])
             cv2.imwrite(str(label_dir / f"{index:06d}.png"), labels)
             cv2.imwrite(str(union_dir / f"{index:06d}.png"), cv2.dilate((labels > 0).astype(np.uint8) * 255, kernel))
             boxes = np.array([d.box * to_source for d in dets]).reshape(-1, 4)

@@ -34,6 +34,11 @@ class TrackerSettings:
     max_match_appearance_distance: float = 0.7
     appearance_weight: float = 1.5          # colour against box overlap and keypoints in a frame-to-frame match
     velocity_frames: int = 10      # at most this many frames of velocity are extrapolated
+    # A track lost this briefly and found within this many body heights of its prediction is held to
+    # a looser colour gate: half hidden behind another, its colours are partly the other's.
+    short_gap_frames: int = 15
+    short_gap_centre: float = 0.3
+    short_gap_appearance_distance: float = 0.55
     # Two tracks whose boxes overlap (IoU) and share a centre (in body heights) in this share of
     # their common frames follow one body (two boxers in a clinch: centres 0.4-0.5 heights apart).
     duplicate_iou: float = 0.4
@@ -170,8 +175,12 @@ class Tracker:
         app_d = bhattacharyya(t.appearance, app)
         # The further a lost person could have gone, the more the match rests on appearance.
         reach = 0.6 + 0.08 * gap
+        # A dancer came back from behind another at 0.46, right on her predicted box, and started a
+        # new track; someone else in another shirt on the same spot reads about 0.6.
+        near = gap <= s.short_gap_frames and centre <= s.short_gap_centre
+        colour_gate = s.short_gap_appearance_distance if near else s.max_appearance_distance
         # Size may change a lot while lost (a pilot sits down in the harness, a runner comes closer).
-        if centre > reach or size > np.log(2.0 + 0.02 * gap) or app_d > s.max_appearance_distance:
+        if centre > reach or size > np.log(2.0 + 0.02 * gap) or app_d > colour_gate:
             return INFEASIBLE
         return 1.0 + centre / reach + 2.0 * app_d
 
