@@ -3,8 +3,9 @@
 They stay put while the camera moves, so to the camera stage they are a second, static
 background: their corners pulled a panning broadcast clip's homography fit to 100% parallax, and
 the clip failed to reconstruct. A pixel with texture that is unchanged between two frames whose
-background moved is on the screen, not in the scene; where that holds in most moving pairs, the
-pixel is masked out of the camera stage like a person.
+background moved is on the screen, not in the scene; where that holds in every moving pair of a
+clip's sampled frames, the pixel is masked out of the camera stage like a person. (In some pairs
+only, it was far buildings ahead of a camera walking down a street.)
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ SAMPLE_FRAMES = 9            # frames spread over the clip; the pairs are consec
 MIN_PAIR_MOTION_PX = 2.0     # at 640 px: a pair whose background moved less says nothing
 UNCHANGED_GREY = 6           # a screen-fixed pixel differs less than this (JPEG noise) between frames
 TEXTURE_GRADIENT = 40        # Sobel magnitude: flat regions (sky, grass) are unchanged in any case
-VOTE_SHARE = 1.0             # of the moving pairs in which a pixel must be unchanged
 MIN_BLOB_SHARE = 2e-4        # of the image: smaller unchanged specks are chance
 MAX_OVERLAY_SHARE = 0.3      # a larger "overlay" means the camera did not really move: none
 
@@ -57,7 +57,7 @@ def screen_fixed_mask(grays, masks=None) -> np.ndarray | None:
         votes += (unchanged & (gradient > TEXTURE_GRADIENT)).astype(np.int32)
     if moving == 0:
         return None
-    fixed = (votes >= max(1, int(np.ceil(VOTE_SHARE * moving)))).astype(np.uint8)
+    fixed = (votes == moving).astype(np.uint8)
     # Letters are strokes: close them into the caption's block, then drop chance specks.
     fixed = cv2.morphologyEx(fixed, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_RECT, (9, 9)))
     count, labels, stats, _ = cv2.connectedComponentsWithStats(fixed, connectivity=8)
