@@ -82,3 +82,15 @@ def test_person_pixels_do_not_count_as_background_motion(texture):
         frames.append(image)
         masks.append(mask)
     assert screen_fixed_mask(frames, masks) is None
+
+
+def test_the_lite_camera_solves_a_pan_under_a_scoreboard_as_the_pan(texture):
+    # Unmasked, the board's still corners outvote the faint scene and the pan reads as a still camera.
+    from tram_engine.camera import lite
+
+    frames = [cv2.cvtColor(f, cv2.COLOR_GRAY2BGR) for f in _panning(texture, n=30, contrast=0.5)]
+    est = lite.estimate(frames, None, focal=F)
+    assert est.stats["motion_class"] == "rotation" and est.stats["overlay_share"] > 0.02
+    turned = np.degrees(np.arccos(np.clip((np.trace(est.R[0].T @ est.R[-1]) - 1) / 2, -1, 1)))
+    truth = np.degrees(np.linalg.norm([0.001 * 29, 0.012 * 29]))
+    assert turned == pytest.approx(truth, abs=0.5)
