@@ -30,7 +30,8 @@ def _foot_track(side: int, t: np.ndarray) -> np.ndarray:
 
 
 def walking_result() -> Result:
-    """A 1.70 m person walking at 1.3 m/s along +x, filmed from 3 m by a camera following at 1.5 m."""
+    """A 1.70 m person walking at 1.3 m/s along +x, filmed from 5 m by a camera following at 1.5 m (her
+    feet in the picture)."""
     t = np.arange(N) / FPS
     rest = template_rest_joints()
     standing = rest[:, [0, 2, 1]] * np.array([1, -1, 1])         # SMPL Y-up -> world Z-up, facing -y
@@ -42,7 +43,7 @@ def walking_result() -> Result:
         joints[:, ankle] = foot + [0, 0, 0.07]
         joints[:, toe] = foot + [0.14, 0, 0.02]
     R = np.repeat(np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])[None], N, 0)   # looking along +y, level
-    C = np.stack([WALK_MPS * t, np.full(N, -3.0), np.full(N, 1.5)], 1)
+    C = np.stack([WALK_MPS * t, np.full(N, -5.0), np.full(N, 1.5)], 1)
     eye = np.repeat(np.eye(3)[None], N, 0)
     person = PersonTrack(
         track_id=0, frames=np.arange(N), global_orient_world=eye.copy(), global_orient_cam=eye.copy(),
@@ -115,6 +116,22 @@ def test_feet_that_never_stop_fail_only_the_contact_check():
         for joint, (dx, dz) in {7: (0.0, 0.07), 10: (0.14, 0.02), 8: (0.0, 0.07), 11: (0.14, 0.02)}.items():
             j[:, joint] = j[:, 0] * [1, 0, 0] + [dx, 0.1 if joint in (7, 10) else -0.1, dz]
     assert _names(_break(sliding_feet)) == ["foot_contact"]
+
+
+def test_feet_below_the_frame_are_not_judged_on_the_floor():
+    # Filmed from 2 m, her feet are below the picture's edge: the pose model guessed them, so soles
+    # 0.3 m under the floor there say nothing (the nearest woman of a street clip).
+    def close_and_sunk(r):
+        r.camera.t[:, 1] = -2.0
+        r.people[0].joints_world[:, :, 2] -= 0.3
+    result = _break(close_and_sunk)
+    numbers, verdict = evaluate(result)
+    person = numbers["people"][0]
+    assert person["contact_share"] > 0.7 and "contact_within_10cm" not in person
+    assert "feet_on_floor" not in verdict.names()
+    # The same sunk feet seen from 5 m, inside the picture, fail the check.
+    assert "feet_on_floor" in evaluate(_break(lambda r: r.people[0].joints_world.__setitem__(
+        (slice(None), slice(None), 2), r.people[0].joints_world[:, :, 2] - 0.3)))[1].names()
 
 
 def test_a_runner_is_not_judged_by_foot_contact():

@@ -108,6 +108,15 @@ def _reprojection(person, camera, rows: np.ndarray, keypoints: Keypoints2D) -> t
     return float(np.median(error[ok])), float(100 * np.median(frac[ok]))
 
 
+def _feet_in_picture(person, camera, rows: np.ndarray, width: int, height: int, margin: float = 0.02) -> np.ndarray:
+    """(M,) bool: both feet's ankle and toe joints project inside the picture (less a 2% margin)."""
+    uv = project_points(person.joints_world[:, [j for foot in FEET for j in foot]], camera.R[rows], camera.t[rows],
+                        camera.intrinsics)
+    u, v = uv[..., 0], uv[..., 1]
+    inside = (u >= margin * width) & (u <= (1 - margin) * width) & (v >= margin * height) & (v <= (1 - margin) * height)
+    return inside.all(axis=1)
+
+
 def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict:
     s, camera = result.source, result.camera
     frames = np.asarray(person.frames)
@@ -121,9 +130,11 @@ def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict
         windowed_speed(person.joints_world[:, PELVIS], frames, fps))
     planted, sole = _planted_feet(person.joints_world, frames, fps)
     out["contact_share"] = float(planted.mean())
-    if planted.any():
-        out["contact_foot_height_m"] = float(np.median(sole[planted]))
-        out["contact_within_10cm"] = float(np.mean(np.abs(sole[planted]) <= 0.10))
+    # A foot below the frame's edge was placed by the pose model's guess: its height says nothing.
+    judged = planted & _feet_in_picture(person, camera, rows, s.width, s.height)
+    if judged.any():
+        out["contact_foot_height_m"] = float(np.median(sole[judged]))
+        out["contact_within_10cm"] = float(np.mean(np.abs(sole[judged]) <= 0.10))
     root_uv = project_points(person.joints_world[:, None, PELVIS], camera.R[rows], camera.t[rows],
                              camera.intrinsics)[:, 0]
     consecutive = np.diff(frames) == 1
