@@ -33,10 +33,26 @@ def opencv_to_blender_camera_rotation(R_wc: np.ndarray) -> np.ndarray:
     return np.asarray(R_wc, dtype=np.float64) @ OPENCV_TO_BLENDER_CAMERA
 
 
+def world_to_camera(points_world: np.ndarray, R_wc: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """World points (...,N,3) in the camera's OpenCV axes, for camera-to-world poses (R_wc, C)."""
+    return np.einsum("...ji,...nj->...ni", R_wc, points_world - C[..., None, :])
+
+
 def project_points(points_world: np.ndarray, R_wc: np.ndarray, C: np.ndarray,
                    intrinsics: np.ndarray) -> np.ndarray:
     """Pinhole projection (OpenCV axes) of world points (...,N,3) to pixels (...,N,2)."""
     fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
-    Xc = np.einsum("...ji,...nj->...ni", R_wc, points_world - C[..., None, :])
+    Xc = world_to_camera(points_world, R_wc, C)
     z = Xc[..., 2]
     return np.stack([fx * Xc[..., 0] / z + cx, fy * Xc[..., 1] / z + cy], axis=-1)
+
+
+def in_picture(points_cam: np.ndarray, intrinsics, width: int, height: int, margin: float = 0.0) -> np.ndarray:
+    """(...,N) bool: camera-frame points in front of the camera that project inside the picture,
+    less `margin` (a share of the width and height) at every edge."""
+    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    z = points_cam[..., 2]
+    safe = np.maximum(z, 1e-6)
+    u, v = fx * points_cam[..., 0] / safe + cx, fy * points_cam[..., 1] / safe + cy
+    return ((z > 0) & (u >= margin * width) & (u <= (1 - margin) * width)
+            & (v >= margin * height) & (v <= (1 - margin) * height))

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..conventions import project_points
+from ..conventions import in_picture, project_points, world_to_camera
 from ..skeleton import ABOVE_SOLE, frame_runs, template_rest_joints
 
 SPEED_WINDOW_S = 1.0 / 6.0       # speeds over this span: per-frame depth jitter of a monocular body averages out
@@ -108,13 +108,10 @@ def _reprojection(person, camera, rows: np.ndarray, keypoints: Keypoints2D) -> t
     return float(np.median(error[ok])), float(100 * np.median(frac[ok]))
 
 
-def _feet_in_picture(person, camera, rows: np.ndarray, width: int, height: int, margin: float = 0.02) -> np.ndarray:
+def _feet_in_picture(person, camera, rows: np.ndarray, width: int, height: int) -> np.ndarray:
     """(M,) bool: both feet's ankle and toe joints project inside the picture (less a 2% margin)."""
-    uv = project_points(person.joints_world[:, [j for foot in FEET for j in foot]], camera.R[rows], camera.t[rows],
-                        camera.intrinsics)
-    u, v = uv[..., 0], uv[..., 1]
-    inside = (u >= margin * width) & (u <= (1 - margin) * width) & (v >= margin * height) & (v <= (1 - margin) * height)
-    return inside.all(axis=1)
+    feet = world_to_camera(person.joints_world[:, [j for foot in FEET for j in foot]], camera.R[rows], camera.t[rows])
+    return in_picture(feet, camera.intrinsics, width, height, margin=0.02).all(axis=1)
 
 
 def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..conventions import in_picture
 from .contacts import CONTACT_SPEED_MPS, SIDES, foot_speeds
 from .people_scale import ABOVE_SOLE_M, FOOT_JOINTS
 
@@ -38,13 +39,7 @@ def feet_in_view(joints_cam: np.ndarray, intrinsics, width: int, height: int, ma
     """(M,) bool: every foot joint of the frame projects inside the picture. A foot the camera did not
     see (cut off by the frame's edge) was placed by the pose model's guess, and does not vote for
     the floor."""
-    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
-    feet = joints_cam[:, list(FOOT_JOINTS)]
-    z = np.maximum(feet[..., 2], 1e-6)
-    u, v = fx * feet[..., 0] / z + cx, fy * feet[..., 1] / z + cy
-    mu, mv = margin * width, margin * height
-    inside = (u >= mu) & (u <= width - mu) & (v >= mv) & (v <= height - mv) & (feet[..., 2] > 0)
-    return inside.all(axis=1)
+    return in_picture(joints_cam[:, list(FOOT_JOINTS)], intrinsics, width, height, margin).all(axis=1)
 
 
 def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen: np.ndarray | None = None):
