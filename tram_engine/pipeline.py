@@ -312,7 +312,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         shift_result_vertically(result, -floor)
         result.extra["floor_shift_m"] = -floor
     for person in result.people:
-        smooth_root_and_plant(person, fps)
+        smooth_root_and_plant(person, fps, result.camera.t[person.frames - start])
     return result
 
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 from scipy.ndimage import gaussian_filter1d
+from scipy.sparse.linalg import spsolve
 
 from ..contract.schema import PersonTrack
 from ..skeleton import ABOVE_SOLE, forward_kinematics, frame_runs
@@ -13,6 +15,7 @@ CONTACT_SPEED_MPS = 0.6
 SPEED_WINDOW_S = 1.0 / 3.0   # foot speed is measured over this span
 SNAP_LIMIT_M = 0.10          # a slow lowest foot this close to the floor is standing on it
 ROOT_SIGMA_FRAMES = 3.0      # TRAM's world-root smoothing
+DEPTH_SMOOTHING_FRAMES = 3.0  # the root's distance from the camera, smoothed about like a Gaussian of this sigma
 LOCK_WINDOW_S = 1.0          # foot locking takes out the slide that changes within about this span
 LOCK_SMOOTHING_FRAMES = 1.5  # smoothed so a foot's frame-to-frame jitter does not shake the body
 SIDES = ((7, 10), (8, 11))   # (ankle, toe) for left and right
@@ -57,11 +60,57 @@ def foot_speeds(joints_world: np.ndarray, frames: np.ndarray, fps: float) -> np.
     return speed
 
 
-def smooth_root_and_plant(person: PersonTrack, fps: float) -> None:
-    """In place: TRAM's Gaussian smoothing of the world root, then vertical corrections that put the
-    lower foot on the floor wherever a foot is in contact (smoothed, so there are no pops), then
-    planted feet locked against sliding."""
+def smooth_depth_along_rays(root: np.ndarray, centres: np.ndarray, frames: np.ndarray,
+                            sigma_frames: float = DEPTH_SMOOTHING_FRAMES) -> np.ndarray:
+    """(M,3) world root positions moved along their camera rays only, to where the root's world
+    path is smooth.
+
+    A monocular body's distance from the camera comes from its size in pixels and jitters by
+    several percent a frame, while its direction from the camera is exact to a pixel or two. So each
+    frame keeps its ray (the root stays on the person in the picture) and only the distance along
+    it changes: the one closest to the measured distances whose world path has the least
+    acceleration. The smoothing is in the world, not the camera frame: a handheld camera's own
+    surge is real motion of the camera, and smoothing the distance in the camera frame would put
+    that surge into the person.
+    Minimises sum (l - l0)^2 + k^2 |second difference of C + l d|^2 per run of frames, with k set
+    so that the frequency passed at half amplitude is a Gaussian's of sigma_frames:
+    1/(1 + k^2 w^4) = exp(-sigma^2 w^2 / 2) = 1/2.
+    """
+    out = np.array(root, dtype=np.float64)
+    if sigma_frames <= 0:
+        return out
+    k2 = (sigma_frames ** 2 / (2 * np.log(2))) ** 2
+    for run in frame_runs(frames):
+        n = run.stop - run.start
+        if n < 3:
+            continue
+        C = np.asarray(centres[run], dtype=np.float64)
+        ray = out[run] - C
+        l0 = np.linalg.norm(ray, axis=1)
+        if np.any(l0 < 1e-6):
+            continue
+        d = ray / l0[:, None]
+        A = sparse.block_diag([x[:, None] for x in d], format="csr")              # (3n, n): l -> positions
+        D2 = sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(n - 2, n))
+        L = sparse.kron(D2, sparse.identity(3), format="csr")                     # (3(n-2), 3n)
+        LA = L @ A
+        lhs = sparse.identity(n, format="csr") + k2 * (LA.T @ LA)
+        rhs = l0 - k2 * (LA.T @ (L @ C.reshape(-1)))
+        out[run] = C + spsolve(lhs.tocsc(), rhs)[:, None] * d
+    return out
+
+
+def smooth_root_and_plant(person: PersonTrack, fps: float, camera_centres: np.ndarray | None = None) -> None:
+    """In place: the root's distance from the camera smoothed along each frame's ray (where the
+    camera centres of the person's frames are given), TRAM's Gaussian smoothing of the world root,
+    then vertical corrections that put the lower foot on the floor wherever a foot is in contact
+    (smoothed, so there are no pops), and wherever a foot is under the floor, then planted feet
+    locked against sliding."""
     frames = person.frames
+    if camera_centres is not None:
+        along = smooth_depth_along_rays(person.joints_world[:, 0], camera_centres, frames) - person.joints_world[:, 0]
+        person.joints_world = person.joints_world + along[:, None]
+        person.transl_world = person.transl_world + along
     root = person.joints_world[:, 0].copy()
     smoothed = root.copy()
     for run in frame_runs(frames):
@@ -74,7 +123,10 @@ def smooth_root_and_plant(person: PersonTrack, fps: float) -> None:
     low = heights.min(axis=1)
     lowest = np.argmin(heights, axis=1)
     slow = foot_speeds(person.joints_world, frames, fps)[np.arange(len(low)), lowest] < CONTACT_SPEED_MPS
-    dz = np.where(slow & (np.abs(low) < SNAP_LIMIT_M), -low, np.nan)
+    # Nobody walks through the floor: a foot a little under it is lifted whatever its speed. On the
+    # tennis clip the server's feet were 5-12 cm under for 30 frames after each serve.
+    sunk = (low < 0) & (low > -SNAP_LIMIT_M)
+    dz = np.where((slow & (np.abs(low) < SNAP_LIMIT_M)) | sunk, -low, np.nan)
     # Fill the frames between contacts by interpolation so corrections fade in and out.
     idx = np.arange(len(dz))
     good = np.isfinite(dz)
