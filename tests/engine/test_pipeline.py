@@ -82,6 +82,7 @@ def test_paper_body_backend_reuses_the_other_stages(tennis_run, tmp_path):
 
     from helpers.synthetic import synthetic_smpl_arrays, write_smpl_pkl
     from tram_engine.body.vimo import TINY, VIMO
+    from tram_engine.models.registry import NPM_HUMAN_MODELS, default_models_dir
     from tram_engine.pipeline import ReconstructOptions, reconstruct
 
     video, out, _ = tennis_run
@@ -89,6 +90,10 @@ def test_paper_body_backend_reuses_the_other_stages(tennis_run, tmp_path):
     shutil.copytree(out.parent / "tennis.tram-cache", cache)
     before = {p.name: p.stat().st_mtime for p in cache.iterdir()}
     models = tmp_path / "models"
+    finders = default_models_dir() / NPM_HUMAN_MODELS
+    if finders.is_dir():   # the CLI run used the installed person finder: this run must find the same one
+        (models / NPM_HUMAN_MODELS).parent.mkdir(parents=True)
+        (models / NPM_HUMAN_MODELS).symlink_to(finders)
     with pytest.raises(ValueError, match="vimo_checkpoint.pth.tar"):
         reconstruct(video, tmp_path / "shot.npz", ReconstructOptions(backend="paper", models=str(models),
                                                                       cache_dir=str(cache), camera_backend="lite"))
