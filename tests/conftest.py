@@ -8,6 +8,11 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"
 sys.path.insert(0, str(ROOT / "tests"))
 
+# The tests run the models scripts/setup.sh installed where `tram` looks for them (the person
+# finder among them), so they test what a user runs; a test that needs a folder without them
+# passes its own. Computed before the cache is moved below.
+os.environ.setdefault("TRAM_MODELS_DIR", os.path.join(
+    os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "tram", "models"))
 # bpy writes user files; keep them in the project even when tests run outside setup.sh.
 os.environ.setdefault("BLENDER_USER_RESOURCES", str(ROOT / ".cache" / "blender"))
 os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache" / "xdg"))
