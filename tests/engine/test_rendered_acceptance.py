@@ -9,7 +9,7 @@ import pytest
 
 from conftest import rendered
 from tram_engine.bench import Scene, bench_pipeline
-from tram_engine.camera import estimate_camera, lite
+from tram_engine.camera import estimate_camera, keyframe_map, lite
 from tram_engine.camera.pipeline import apply_depth_scale
 from tram_engine.metrics.camera import ate, scale_error_percent
 
@@ -34,7 +34,7 @@ def test_masked_camera_is_accurate_whatever_the_seed(walk):
         assert ate(est.t, gt.cam_T)["rmse"] <= 0.005, seed
         assert est.stats["mapper"] == "global" and est.stats["maps"] == 1
     # the bent map reprojects far worse than the global map of the same keyframes
-    assert incremental.stats["reprojection_px"] > lite.DISTORTED_OVER_GLOBAL * est.stats["reprojection_px"]
+    assert incremental.stats["reprojection_px"] > keyframe_map.DISTORTED_OVER_GLOBAL * est.stats["reprojection_px"]
     # The scale module on a verified map: the scene's true depth on the keyframes SfM shares with it.
     apply_depth_scale(est, gt.depth_by_frame(), masks, "depth:ground-truth")
     assert scale_error_percent(est.t, gt.cam_T) <= 3.0
