@@ -41,8 +41,9 @@ def test_tennis_feet_stay_on_the_floor(tennis_run):
     person = load_result(out.with_suffix(".npz")).people[0]
     lower = sole_heights(person.joints_world).min(axis=1)
     within = float(np.mean(np.abs(lower) < 0.05))
-    # Issue goal: 90%; measured 92.3%. The misses are the two serve jumps, kept rather than flattened:
-    # frames 132-139 and 234-243 are in the air (checked by eye), plus 3-4 landing frames after each.
+    # Issue goal: 90%; measured 91.0% with the MoveNet people stage. The
+    # misses are the two serve jumps, kept rather than flattened: frames 132-139 and 234-243 are in the
+    # air (checked by eye), plus the take-off and landing frames around each.
     assert within >= 0.90
 
 
