@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 from conftest import ROOT, shared_data
 
-from tram_engine import batch
-from tram_engine.batch import BatchOptions, Clip, Manifest, expand_inputs, plan, run_batch
+from tram_engine import batch, batch_manifest
+from tram_engine.batch import BatchOptions, plan, run_batch
+from tram_engine.batch_manifest import MANIFEST_NAME, Clip, Manifest, expand_inputs
 
 TESTS = ROOT / "tests"
 
@@ -86,18 +87,18 @@ def test_manifest_round_trip_and_a_failed_write_keeps_the_old_file(tmp_path, mon
     m = Manifest.load(tmp_path)
     m.clips["a"] = {"input": "/a.mp4", "state": "done", "error": "", "attempts": 1}
     m.save()
-    before = (tmp_path / batch.MANIFEST_NAME).read_bytes()
+    before = (tmp_path / MANIFEST_NAME).read_bytes()
     assert Manifest.load(tmp_path).clips == m.clips
 
     def broken_replace(src, dst):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(batch.os, "replace", broken_replace)
+    monkeypatch.setattr(batch_manifest.os, "replace", broken_replace)
     m.clips["a"]["state"] = "failed"
     with pytest.raises(OSError):
         m.save()
-    assert (tmp_path / batch.MANIFEST_NAME).read_bytes() == before
-    assert [p.name for p in tmp_path.iterdir()] == [batch.MANIFEST_NAME]      # no temp file left
+    assert (tmp_path / MANIFEST_NAME).read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == [MANIFEST_NAME]      # no temp file left
 
 
 @pytest.mark.parametrize("text,what", [("{not json", "not a readable tram batch manifest"),
@@ -105,10 +106,10 @@ def test_manifest_round_trip_and_a_failed_write_keeps_the_old_file(tmp_path, mon
                                        ('{"format": "tram-batch-manifest", "version": 1, "clips": '
                                         '{"a": {"input": "/a.mp4", "state": "halfway"}}}', "clip 'a' has no valid")])
 def test_a_bad_manifest_is_named(tmp_path, text, what):
-    (tmp_path / batch.MANIFEST_NAME).write_text(text)
+    (tmp_path / MANIFEST_NAME).write_text(text)
     with pytest.raises(ValueError, match=what) as info:
         Manifest.load(tmp_path)
-    assert str(tmp_path / batch.MANIFEST_NAME) in str(info.value)
+    assert str(tmp_path / MANIFEST_NAME) in str(info.value)
 
 
 def _manifest_with(tmp_path, states: dict, options=None) -> tuple[Manifest, list[Clip]]:
@@ -344,7 +345,7 @@ def test_end_to_end_two_jobs_same_result_as_tram_reconstruct(tmp_path, demo_refe
     assert rows["broken"]["state"] == "failed" and "cannot be opened as a video" in rows["broken"]["error"]
     assert rows["empty"]["state"] == "failed" and rows["empty"]["error"].startswith("no person:")
     assert_same_result(out / "mmpose_demo" / "mmpose_demo.npz", reference)
-    assert json.loads((out / batch.MANIFEST_NAME).read_text())["clips"]["mmpose_demo"]["state"] == "done"
+    assert json.loads((out / MANIFEST_NAME).read_text())["clips"]["mmpose_demo"]["state"] == "done"
 
 
 @pytest.mark.skipif(__import__("importlib").util.find_spec("ray") is None,
