@@ -77,8 +77,6 @@ def smooth_depth_along_rays(root: np.ndarray, centres: np.ndarray, frames: np.nd
     1/(1 + k^2 w^4) = exp(-sigma^2 w^2 / 2) = 1/2.
     """
     out = np.array(root, dtype=np.float64)
-    if sigma_frames <= 0:
-        return out
     k2 = (sigma_frames ** 2 / (2 * np.log(2))) ** 2
     for run in frame_runs(frames):
         n = run.stop - run.start
