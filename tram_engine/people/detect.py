@@ -197,9 +197,15 @@ class MultiPoseDetector:
         landmarks, world, mask, _ = found
         return Detection(landmarks, world, mask, source)
 
-    def detect(self, rgb: np.ndarray, predicted: list[np.ndarray] = (), predicted_landmarks=None) -> list[Detection]:
+    def finds(self, index: int) -> bool:
+        """Whether the finder runs on the index-th frame (from 0) handed to `detect`."""
+        return self.finder is not None and index % self.find_every == 0
+
+    def detect(self, rgb: np.ndarray, predicted: list[np.ndarray] = (), predicted_landmarks=None,
+               found=None) -> list[Detection]:
         """rgb: the work image. predicted: boxes (work pixels) where tracked people should be, and
-        predicted_landmarks their (33,3) landmarks there (optional, in the same order)."""
+        predicted_landmarks their (33,3) landmarks there (optional, in the same order). found: the
+        finder's people on this frame where the caller ran the finder already, else None."""
         W, H = self.work_size
         timestamp = int(round(self._count * 1000.0 / self.fps))
         self._count += 1
@@ -211,9 +217,9 @@ class MultiPoseDetector:
         seeds = [PersonBox(np.asarray(b, float), 0.0, None if lm is None else lm[list(COCO_IN_BLAZEPOSE)])
                  for b, lm in zip(predicted, landmarks)]
         seeded = 0
-        if self.finder is not None and (self._count - 1) % self.find_every == 0:
+        if self.finds(self._count - 1):
             self.passes["finder"] += 1
-            people = self.finder(rgb)
+            people = self.finder(rgb) if found is None else found
             # A finder's box is this frame's evidence: it replaces the prediction of the same person.
             boxes = np.array([p.box for p in people]).reshape(-1, 4)
             seeds = [p for p in seeds if not len(boxes) or box_iou(p.box, boxes).max() <= 0.3]

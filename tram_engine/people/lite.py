@@ -10,10 +10,12 @@ track knows its label per frame).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
 from ..progress import NullReporter
 from .base import People, PeopleTrack
@@ -155,13 +157,16 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
                                                min_track_frames=min(15, max(3, (total or 45) // 3))))
     poses: dict[tuple, tuple] = {}
     count = 0
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    ahead = ThreadPoolExecutor(1, initializer=torch.set_num_threads, initargs=(1,)) if finder else None
     try:
-        for k, img in enumerate(frames):
+        for k, (rgb, found) in enumerate(_finder_ahead(frames, detector, ahead)):
             index = start + k
-            rgb = detector.work_image(img)
             predicted = track.predicted_poses(index)
             dets = detector.detect(rgb, [b / to_source for b, _ in predicted],
-                                   [np.column_stack([kp[:, :2] / to_source, kp[:, 2]]) for _, kp in predicted])
+                                   [np.column_stack([kp[:, :2] / to_source, kp[:, 2]]) for _, kp in predicted],
+                                   found)
             labels = paint_labels(dets, mask_size, mask_size[0] / detector.work_size[0])
             cv2.imwrite(str(label_dir / f"{index:06d}.png"), labels)
             cv2.imwrite(str(union_dir / f"{index:06d}.png"), cv2.dilate((labels > 0).astype(np.uint8) * 255, kernel))
@@ -176,6 +181,9 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
                 live = sum(1 for t in track.tracks if t.confirmed and t.last_frame == index)
                 reporter.progress("people", count, total or count, f"BlazePose: {live} people")
     finally:
+        if ahead is not None:
+            ahead.shutdown(cancel_futures=True)
+        torch.set_num_threads(threads)
         detector.close()
     if count == 0:
         raise ValueError("no frames to look for people in")
@@ -191,6 +199,22 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
     if warning:
         stats["warning"] = warning
     return People(tracks, start, count, (int(W), int(H)), str(union_dir), stats=stats)
+
+
+def _finder_ahead(frames, detector: MultiPoseDetector, pool):
+    """(work image, the finder's people or None) per frame, with the finder run a frame ahead on
+    `pool`, where it overlaps BlazePose on the frame before. (BlazePose's whole-frame pass stays on
+    this thread: mediapipe keeps both cores busy itself.) Torch stays on one thread in both threads,
+    so the people found are those a serial run finds, bit for bit."""
+    pending = None
+    for k, img in enumerate(frames):
+        rgb = detector.work_image(img)
+        job = pool.submit(detector.finder, rgb) if pool is not None and detector.finds(k) else None
+        if pending is not None:
+            yield pending[0], None if pending[1] is None else pending[1].result()
+        pending = (rgb, job)
+    if pending is not None:
+        yield pending[0], None if pending[1] is None else pending[1].result()
 
 
 def _people_track(person, poses, start: int, count: int, image_size, label_dir: str) -> PeopleTrack:
