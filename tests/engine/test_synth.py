@@ -384,3 +384,19 @@ def _box_hits(origin, dirs, boxes, max_t=np.inf):
         hit = (near <= far) & (near > 0) & (near < max_t)
         out[hit, m] = near[hit]
     return out
+
+
+def test_synth_command_passes_the_motion_and_refuses_an_unknown_one(tmp_path, capsys):
+    """`tram synth --motion procedural-walk` renders the plain walk (the job the renderer gets names
+    it); an unknown motion is refused before anything renders."""
+    from tram_engine.cli import main
+
+    fake = _fake_renderer(tmp_path / "fake-python", 'cat "$3" >&2\nexit 3\n')   # $3: the job file
+    args = ["synth", "--out", str(tmp_path / "scene"), "--frames", "6", "--size", "64x48",
+            "--cache", str(tmp_path / "cache"), "--python", fake]
+    assert main(args + ["--motion", "procedural-walk"]) == 1
+    err = capsys.readouterr().err
+    assert '"motion": "procedural-walk"' in err and "exit code 3" in err
+    assert main(args + ["--motion", "jog"]) == 2
+    assert "unknown motion 'jog'" in capsys.readouterr().err
+    assert not (tmp_path / "scene").exists()

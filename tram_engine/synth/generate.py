@@ -256,7 +256,7 @@ def _cmd_synth(args) -> int:
     width, height = _parse_size(args.size)
     settings = SynthSettings(seed=args.seed, frames=args.frames, width=width, height=height, fps=args.fps,
                              preset=args.preset, focal=args.focal, num_people=args.people,
-                             keyframe_every=args.keyframe_every)
+                             keyframe_every=args.keyframe_every, motion=args.motion)
     try:
         folder = synthesize(settings, out_dir=args.out, cache_dir=args.cache, python=args.python,
                             log=lambda m: print(m, file=sys.stderr))
@@ -279,6 +279,9 @@ def add_cli(subparsers) -> None:
                    help="camera motion: " + ", ".join(f"{k} ({v} frames)" for k, v in DEFAULT_FRAMES.items()))
     p.add_argument("--focal", type=float, help="focal length in pixels (default 0.9 x width)")
     p.add_argument("--people", type=int, default=1, help="number of people")
+    p.add_argument("--motion", default="amass-hbp",
+                   help="what the people do: amass-hbp (AMASS's sample: stepping, kicking and turning; needs "
+                        "the shared data), procedural-walk (a plain walk, needs nothing), or an AMASS .npz")
     p.add_argument("--keyframe-every", type=int, default=10, help="depth map every N frames")
     p.add_argument("--cache", help="cache folder (default $TRAM_SYNTH_CACHE or <repo>/.cache/synth)")
     p.add_argument("--python", help="Python with bpy, or a Blender binary (default $TRAM_BLENDER_PYTHON "
