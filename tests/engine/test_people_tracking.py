@@ -130,6 +130,20 @@ def test_a_second_pose_on_one_body_joins_its_track():
     assert list(ids.values()) == [({0}, 100)]
 
 
+def test_a_tentative_track_does_not_take_a_known_persons_body():
+    # Frame 30 gives person 0 twice (the second pose 25 px aside starts a tentative track); from frame
+    # 31 on, the one pose sits where the second was, nearer the tentative track than the known one.
+    # Known people are matched first: one track over all 60 frames (the tentative one dies).
+    def scene(f):
+        people = [(0, 300 + 2 * f + (25 if f > 30 else 0), 300, 200)]
+        if f == 30:
+            people.append((0, 325 + 2 * f, 300, 200))
+        return people
+
+    ids = _identities(_run(scene, 60))
+    assert list(ids.values()) == [({0}, 60)]
+
+
 def test_two_people_in_a_clinch_stay_two_tracks():
     # Boxers face to face for 60 frames: boxes overlap (IoU about 0.3), centres 0.45 heights apart.
     def scene(f):

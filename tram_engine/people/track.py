@@ -1,8 +1,9 @@
 """Identities across frames: each track is one person for the whole take (numpy + scipy only).
 
-Per frame, detections (boxes, keypoints, an appearance vector) are matched to tracks in two
-rounds with the Hungarian method: first the tracks seen in the last few frames (box overlap with
-the predicted box, keypoint distance, appearance, which also gates), then the lost tracks
+Per frame, detections (boxes, keypoints, an appearance vector) are matched to tracks in three
+rounds with the Hungarian method: first the confirmed tracks seen in the last few frames (box
+overlap with the predicted box, keypoint distance, appearance, which also gates), then the
+tentative tracks by the same cost, then the lost tracks
 (predicted position and size, with a gate that widens with the time lost, and appearance:
 re-identification after an occlusion or after leaving the frame). A detection nobody claims
 starts a tentative track that needs `min_hits` detections in a row to be confirmed. At the end,
@@ -121,10 +122,14 @@ class Tracker:
         n = len(boxes)
         alive = [t for t in self.tracks if (t.confirmed and frame - t.last_frame <= s.max_lost_frames)
                  or (not t.confirmed and frame - t.last_frame == 1)]
-        recent = [t for t in alive if frame - t.last_frame <= s.recent_frames]
-        lost = [t for t in alive if frame - t.last_frame > s.recent_frames]
+        recent = [t for t in alive if t.confirmed and frame - t.last_frame <= s.recent_frames]
+        lost = [t for t in alive if t.confirmed and frame - t.last_frame > s.recent_frames]
+        tentative = [t for t in alive if not t.confirmed]
         free = list(range(n))
-        for group, cost_fn in ((recent, self._recent_cost), (lost, self._lost_cost)):
+        # The people seen just now first, then the tentative tracks, then the lost ones get what is
+        # left. Two poses of one body started a tentative track beside the confirmed one, which took
+        # that body from it the next frame and kept it (the crossing walkers' render, frames 82-83).
+        for group, cost_fn in ((recent, self._recent_cost), (tentative, self._recent_cost), (lost, self._lost_cost)):
             if not group or not free:
                 continue
             cost = np.array([[cost_fn(t, frame, boxes[d], keypoints[d], appearance[d]) for d in free]
