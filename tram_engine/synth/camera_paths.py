@@ -135,8 +135,15 @@ def camera_track(preset: str, roots: np.ndarray, stature: float, K: np.ndarray, 
         return _shake(rng, look_at(eye, aim), n, fps, 0.3), eye
 
     everyone = roots[:, :, :2].reshape(-1, 2)
+    overall = direction.mean(0)
+    if preset == "leave-return":
+        # Framed on where person 0 starts and ends and on the others while he is away, so he leaves
+        # the picture; his way out sets the axis (out and back, the mean direction is nothing).
+        edge = max(1, n // 7)
+        everyone = np.concatenate([root[:edge, :2], root[-edge:, :2], roots[1:, n // 3: 2 * n // 3, :2].reshape(-1, 2)])
+        overall = direction[: n // 2].mean(0)
     mid = 0.5 * (everyone.min(0) + everyone.max(0))
-    overall = direction.mean(0) / np.linalg.norm(direction.mean(0))
+    overall = overall / np.linalg.norm(overall)
     normal = side * np.array([-overall[1], overall[0]])
     extent = np.ptp(everyone @ overall)
     if preset == "pan":
@@ -144,7 +151,7 @@ def camera_track(preset: str, roots: np.ndarray, stature: float, K: np.ndarray, 
         eye = base + 0.03 * band_noise(rng, n, fps, 3, 0.1, 0.6)
         aim = np.column_stack([smooth(root[:, :2], 0.3 * fps), np.full(n, aim_z)])
         return _shake(rng, look_at(eye, aim), n, fps, 0.3), eye
-    if preset in ("static", "crossing"):
+    if preset in ("static", "crossing", "leave-return"):
         d = max(dist, (0.5 * extent + 1.0) * K[0, 0] / (0.5 * width))
         eye = np.append(mid + d * normal, rng.uniform(1.4, 1.7))
         R = look_at(eye, np.append(mid, aim_z))

@@ -21,7 +21,8 @@ from .settings import SynthSettings
 PERSON_SPACING_M = 2.5
 # "crossing": person 0 and 1 walk towards each other on lines this far apart (one passes in front of
 # the other, seen by the static camera looking across person 0's path), the others cut across at
-# these angles to person 0's path, all crossing the middle around mid-take.
+# these angles to person 0's path, all crossing the middle around mid-take. "leave-return": person 0
+# walks out of the picture and back (the others cross while he is away).
 CROSSING_LANE_M = 1.0
 CROSSING_ANGLES = (0.0, np.pi, np.radians(65.0), np.radians(-115.0))
 
@@ -71,8 +72,10 @@ def build_plan(settings: SynthSettings, motion_path: str | Path) -> ScenePlan:
         start = (k * PERSON_SPACING_M * np.array([-np.sin(yaw0), np.cos(yaw0)])
                  + (rng_people.uniform(-0.5, 0.5, 2) if k else 0.0))
         R, t = motion.person_motion(clip, s.frames, s.fps, height, rng_people, yaw, start)
-        if s.preset == "crossing":
+        if s.preset == "crossing" or (s.preset == "leave-return" and k):
             R, t = _crossing_path(R, t, yaw0, k)
+        elif s.preset == "leave-return":
+            R, t = _out_and_back(R, t, yaw0)
         rest = template_rest_joints(height)
         parts = body.body_parts(rest, height, rng_print)
         joints, G = forward_kinematics(rest, R, t)
@@ -104,6 +107,27 @@ def _crossing_path(R: np.ndarray, t: np.ndarray, yaw0: float, k: int) -> tuple[n
     lane = CROSSING_LANE_M * (k == 1) * np.array([-np.sin(yaw0), np.cos(yaw0)])
     t[:, :2] += lane - t[len(t) // 2, :2]
     return R, t
+
+
+def _out_and_back(R: np.ndarray, t: np.ndarray, yaw0: float) -> tuple[np.ndarray, np.ndarray]:
+    """Person 0 of "leave-return": walks along yaw0 for half the take, out of the picture, turns
+    round there (unseen) and walks back, with the first half's steps again. The walk starts a
+    tenth of its length before the origin, so the far end is nine tenths of it beyond."""
+    n = len(t)
+    half = n // 2
+    travel = t[half - 1, :2] - t[0, :2]
+    turn = motion.yaw_matrices(yaw0 - np.arctan2(travel[1], travel[0]))
+    R = R.copy()
+    R[:, 0] = turn @ R[:, 0]
+    t = t @ turn.T
+    heading = np.array([np.cos(yaw0), np.sin(yaw0)])
+    t[:, :2] += -0.1 * np.linalg.norm(travel) * heading - t[0, :2]
+    back = motion.yaw_matrices(np.pi)
+    out_R, out_t = R.copy(), t.copy()
+    out_R[half:, 0] = back @ R[:n - half, 0]
+    out_t[half:] = (t[:n - half] - t[0]) @ back.T + [*t[half - 1, :2], 0.0]
+    out_t[half:, 2] = t[:n - half, 2]
+    return out_R, out_t
 
 
 def ground_truth_arrays(plan: ScenePlan, masks: np.ndarray, depth: np.ndarray) -> dict:

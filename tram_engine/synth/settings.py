@@ -12,10 +12,10 @@ from pathlib import Path
 # invalidates caches whenever the scene code itself changes.
 RENDERER_VERSION = "synth-1"
 
-PRESETS = ("walk-along", "orbit", "pan", "static", "long", "close-follow", "crossing")
+PRESETS = ("walk-along", "orbit", "pan", "static", "long", "close-follow", "crossing", "leave-return")
 # Default length per preset: "long" needs about 30 s for the camera to cover more than 20 m.
 DEFAULT_FRAMES = {"walk-along": 240, "orbit": 240, "pan": 240, "static": 240, "long": 900, "close-follow": 240,
-                  "crossing": 120}
+                  "crossing": 120, "leave-return": 300}
 MOTIONS = ("amass-hbp", "procedural-walk")
 DEFAULT_FOCAL_PER_WIDTH = 0.9   # fx = 0.9 W: a 58 deg horizontal field of view
 # The modules whose code decides what a scene contains (the cache key includes their digest).
