@@ -144,6 +144,20 @@ def test_a_tentative_track_does_not_take_a_known_persons_body():
     assert list(ids.values()) == [({0}, 60)]
 
 
+def test_a_person_back_with_mixed_colours_continues_his_track():
+    # Person 0 walks, is hidden for frames 30-39, and comes back half behind someone: for 5 frames his
+    # colours are mixed with the other's (too far for the lost track's gate), so a new track starts.
+    # From frame 45 his own colours show again. One person, one track over all his frames.
+    mixed = 0.05 * _colour(0) + 0.95 * _colour(3)       # the one in front fills his torso
+    tracker = Tracker(TrackerSettings())
+    frames = [f for f in range(80) if not 30 <= f < 40]
+    for f in frames:
+        box, kp = _person(300 + 3 * f, 300)
+        tracker.update(f, box[None], kp[None], [mixed if 40 <= f < 45 else _colour(0)], [f])
+    tracks = tracker.finish()
+    assert [t.items for t in tracks] == [frames]
+
+
 def test_two_people_in_a_clinch_stay_two_tracks():
     # Boxers face to face for 60 frames: boxes overlap (IoU about 0.3), centres 0.45 heights apart.
     def scene(f):

@@ -23,7 +23,7 @@ from .detect import MASK_THRESHOLD, MultiPoseDetector
 from .finders import FINDERS, RoiPose, finder_available, finder_path, make_finder
 from .track import Tracker, TrackerSettings
 
-BACKEND = "blazepose-full-multi-3"   # 2: person finders seed BlazePose; 3: known people matched before tentative tracks
+BACKEND = "blazepose-full-multi-4"   # 2: person finders seed BlazePose; 3: known people matched first; 4: fragments stitched
 MASK_WIDTH = 640               # masks are written at most this wide
 MIN_PERSON_HEIGHT_FRACTION = 0.08
 CAMERA_MASK_DILATION = 0.01    # of the mask width: the union mask also hides a person's blurred edges

@@ -7,8 +7,9 @@ tentative tracks by the same cost, then the lost tracks
 (predicted position and size, with a gate that widens with the time lost, and appearance:
 re-identification after an occlusion or after leaving the frame). A detection nobody claims
 starts a tentative track that needs `min_hits` detections in a row to be confirmed. At the end,
-short or ghost tracks are dropped, two tracks that followed one body at the same time are joined,
-and tracks are numbered by first appearance.
+two tracks that followed one body at the same time are joined, a track that starts where a lost
+one would have been found again continues it, short or ghost tracks are dropped, and tracks are
+numbered by first appearance.
 """
 
 from __future__ import annotations
@@ -212,10 +213,30 @@ class Tracker:
     def finish(self) -> list[TrackedPerson]:
         """Confirmed tracks with enough detections, duplicates joined, numbered 0.. by first frame."""
         s = self.settings
-        kept = join_duplicates([t for t in self.tracks if t.confirmed], s)
+        kept = self._stitch(join_duplicates([t for t in self.tracks if t.confirmed], s))
         kept = [t for t in kept if len(t.frames) >= s.min_track_frames]
         kept.sort(key=lambda t: (t.frames[0], t.key))
         return [TrackedPerson(k, np.array(t.frames), list(t.items)) for k, t in enumerate(kept)]
+
+
+    def _stitch(self, tracks: list[_Track]) -> list[_Track]:
+        """A track that starts after another ended, where that one would have been found again
+        (the lost-track gates and cost, against the later track's first box and its colours over
+        all its frames), continues it. Half behind someone, a walker came back with colours mixed
+        with the other's and started a track of his own before they cleared (leave-return render)."""
+        out: list[_Track] = []
+        for b in sorted(tracks, key=lambda t: (t.frames[0], t.key)):
+            costs = [self._lost_cost(a, b.frames[0], b.boxes[0], b.keypoints[0], b.appearance)
+                     if a.last_frame < b.frames[0] else INFEASIBLE for a in out]
+            if not costs or min(costs) >= INFEASIBLE:
+                out.append(b)
+                continue
+            a = out[int(np.argmin(costs))]
+            a.frames, a.boxes, a.keypoints, a.items = (a.frames + b.frames, a.boxes + b.boxes,
+                                                       a.keypoints + b.keypoints, a.items + b.items)
+            if b.appearance is not None:
+                a.appearance = b.appearance if a.appearance is None else 0.5 * (a.appearance + b.appearance)
+        return out
 
 
 def join_duplicates(tracks: list[_Track], settings: TrackerSettings) -> list[_Track]:
