@@ -23,7 +23,8 @@ from .detect import MASK_THRESHOLD, MultiPoseDetector
 from .finders import FINDERS, RoiPose, finder_available, finder_path, make_finder
 from .track import Tracker, TrackerSettings
 
-BACKEND = "blazepose-full-multi-4"   # 2: person finders seed BlazePose; 3: known people matched first; 4: fragments stitched
+# 2: person finders seed BlazePose; 3: known people matched first; 4: tracks that resume a lost one stitched
+BACKEND = "blazepose-full-multi-4"
 MASK_WIDTH = 640               # masks are written at most this wide
 MIN_PERSON_HEIGHT_FRACTION = 0.08
 CAMERA_MASK_DILATION = 0.01    # of the mask width: the union mask also hides a person's blurred edges
