@@ -218,7 +218,6 @@ class Tracker:
         kept.sort(key=lambda t: (t.frames[0], t.key))
         return [TrackedPerson(k, np.array(t.frames), list(t.items)) for k, t in enumerate(kept)]
 
-
     def _stitch(self, tracks: list[_Track]) -> list[_Track]:
         """A track that starts after another ended, where that one would have been found again
         (the lost-track gates and cost, against the later track's first box and its colours over
