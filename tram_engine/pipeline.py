@@ -84,7 +84,9 @@ def _key(*parts) -> str:
 
 
 class _Stage:
-    """A cached stage folder: <cache>/<name>-<key>/ with a DONE marker written last."""
+    """A cached stage folder: <cache>/<name>-<key>/ with a DONE marker written last. DONE holds the
+    digest of the stage's product, which the later stages' keys include: a stage redone under the same
+    key (a release that changed its code but not its key) then redoes the stages after it."""
 
     def __init__(self, cache: Path, name: str, key: str):
         self.dir = cache / f"{name}-{key}"
@@ -94,14 +96,19 @@ class _Stage:
     def done(self) -> bool:
         return (self.dir / "DONE").is_file()
 
+    @property
+    def digest(self) -> str:
+        return (self.dir / "DONE").read_text().strip()
+
     def begin(self) -> Path:
         if self.dir.exists():
             shutil.rmtree(self.dir)
         self.dir.mkdir(parents=True)
         return self.dir
 
-    def finish(self) -> None:
-        (self.dir / "DONE").write_text("ok\n")
+    def finish(self, product: Path | None = None) -> None:
+        digest = hashlib.sha256(product.read_bytes()).hexdigest()[:16] if product else "ok"
+        (self.dir / "DONE").write_text(f"{digest}\n")
 
 
 def _file_fingerprint(path: Path) -> dict:
@@ -155,7 +162,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
             people = detect_people(frames, folder, (W, H), start=start, reporter=reporter, total=total,
                                    fps=source.fps or 30.0, models_dir=options.models)
         save_people(people, folder / "people.npz")
-        people_stage.finish()
+        people_stage.finish(folder / "people.npz")
     tracks, selection_warnings = select_people(people.tracks, options.people, options.max_people)
     if people.stats.get("warning"):      # the person finder was not installed: BlazePose alone ran
         selection_warnings.insert(0, people.stats["warning"])
@@ -171,7 +178,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     depth_key = ("depth", options.depth_model, _file_fingerprint(paper_files["depth"]), options.precision) \
         if paper_files.get("depth") else ()
     camera_key = ("paper:droid", _file_fingerprint(paper_files["droid"])) if camera_backend == "paper" else ("lite",)
-    camera_stage = _Stage(cache, "camera", _key(people_stage.dir.name, options.focal, *camera_key, *depth_key))
+    camera_stage = _Stage(cache, "camera", _key(people_stage.dir.name, people_stage.digest, options.focal, *camera_key, *depth_key))
     if camera_stage.done:
         camera = _load_camera(camera_stage.dir / "camera.npz")
     else:
@@ -192,12 +199,13 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         if paper_files.get("depth") and not camera.static:
             _depth_scale(camera, source, start, end, people, options, reporter)
         _save_camera(camera, folder / "camera.npz")
-        camera_stage.finish()
+        camera_stage.finish(folder / "camera.npz")
 
     body_key = (options.height,) if body_backend == "lite" else (
         "vimo", _file_fingerprint(paper_files["vimo"]), str(paper_files.get("smpl")), options.precision)
     track_ids = [t.track_id for t in tracks]
-    body_stage = _Stage(cache, "body", _key(people_stage.dir.name, camera_stage.dir.name, track_ids, *body_key))
+    body_stage = _Stage(cache, "body", _key(people_stage.dir.name, people_stage.digest, camera_stage.dir.name, camera_stage.digest,
+                                               track_ids, *body_key))
     if body_stage.done:
         bodies = [_load_body(body_stage.dir / f"body_{i}.npz") for i in track_ids]
     else:

@@ -120,6 +120,34 @@ def test_paper_body_backend_reuses_the_other_stages(tennis_run, tmp_path):
     assert all(after[name] == stamp for name, stamp in before.items())
 
 
+def test_a_stage_redone_under_the_same_key_redoes_the_stages_after_it(tennis_run, tmp_path):
+    """A release that changes a stage's code but forgets its key: the camera folder keeps its name but
+    holds another camera, so the body fitted to the old camera must not come back."""
+    import shutil
+
+    from tram_engine.pipeline import ReconstructOptions, _load_camera, _save_camera, _Stage, reconstruct
+
+    video, out, _ = tennis_run
+    cache = tmp_path / "cache"
+    shutil.copytree(out.parent / "tennis.tram-cache", cache)
+    first = reconstruct(video, tmp_path / "a.npz", ReconstructOptions(cache_dir=str(cache)))
+    bodies = set(cache.glob("body-*"))
+    (camera_dir,) = cache.glob("camera-*")
+    camera = _load_camera(camera_dir / "camera.npz")
+    camera.intrinsics = camera.intrinsics * np.array([1.1, 1.1, 1.0, 1.0])
+    _save_camera(camera, camera_dir / "camera.npz")
+    _Stage(cache, *camera_dir.name.split("-", 1)).finish(camera_dir / "camera.npz")
+    second = reconstruct(video, tmp_path / "b.npz", ReconstructOptions(cache_dir=str(cache)))
+    assert len(set(cache.glob("body-*")) - bodies) == 1
+    assert second.camera.intrinsics[0] == pytest.approx(1.1 * first.camera.intrinsics[0])
+    # The body was fitted again with the new focal: the person stands farther from the camera.
+    def depth(result):
+        person = result.people[0]
+        return np.median(np.linalg.norm(person.joints_world[:, 0] - result.camera.t[person.frames], axis=1))
+
+    assert depth(second) > 1.03 * depth(first)
+
+
 def test_paper_scale_comes_from_the_depth_model(tmp_path, monkeypatch):
     """On a moving camera (rendered tiny walk-along) the camera stage runs the depth backend on its
     keyframes and the person-based scale is skipped."""
