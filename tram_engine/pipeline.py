@@ -178,7 +178,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     depth_key = ("depth", options.depth_model, _file_fingerprint(paper_files["depth"]), options.precision) \
         if paper_files.get("depth") else ()
     camera_key = ("paper:droid", _file_fingerprint(paper_files["droid"])) if camera_backend == "paper" else ("lite",)
-    camera_stage = _Stage(cache, "camera", _key(people_stage.dir.name, people_stage.digest, options.focal, *camera_key, *depth_key))
+    people_made = (people_stage.dir.name, people_stage.digest)
+    camera_stage = _Stage(cache, "camera", _key(*people_made, options.focal, *camera_key, *depth_key))
     if camera_stage.done:
         camera = _load_camera(camera_stage.dir / "camera.npz")
     else:
@@ -204,8 +205,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     body_key = (options.height,) if body_backend == "lite" else (
         "vimo", _file_fingerprint(paper_files["vimo"]), str(paper_files.get("smpl")), options.precision)
     track_ids = [t.track_id for t in tracks]
-    body_stage = _Stage(cache, "body", _key(people_stage.dir.name, people_stage.digest, camera_stage.dir.name, camera_stage.digest,
-                                               track_ids, *body_key))
+    camera_made = (camera_stage.dir.name, camera_stage.digest)
+    body_stage = _Stage(cache, "body", _key(*people_made, *camera_made, track_ids, *body_key))
     if body_stage.done:
         bodies = [_load_body(body_stage.dir / f"body_{i}.npz") for i in track_ids]
     else:
