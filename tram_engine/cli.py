@@ -162,6 +162,7 @@ def _cmd_reconstruct(args) -> int:
     picture = args.picture or (str(output.with_suffix(".png")) if args.demo else None)
     reporter = _reporter(args)
     options = ReconstructOptions(backend=args.backend, start=args.start, end=args.end or None, focal=args.focal,
+                                 fov=args.fov, lens_mm=args.lens_mm, sensor_width_mm=args.sensor_width_mm,
                                  height=args.height, device=args.device, precision=args.precision,
                                  depth_model=args.depth_model, camera_backend=args.camera_backend,
                                  body_backend=args.body_backend, people_backend=args.people_backend,
@@ -200,6 +201,17 @@ def _cmd_reconstruct(args) -> int:
     return 0
 
 
+def forwarded_reconstruct_args(args) -> list[str]:
+    """The `tram reconstruct` options of a `tram batch` command line that differ from their defaults."""
+    parser = _add_reconstruct_options(argparse.ArgumentParser())
+    flags = {a.dest: a.option_strings[0] for a in parser._actions if a.option_strings}
+    forwarded = []
+    for dest, default in vars(parser.parse_args([])).items():
+        if getattr(args, dest) != default:
+            forwarded += [flags[dest], str(getattr(args, dest))]
+    return forwarded
+
+
 def _cmd_batch(args) -> int:
     from pathlib import Path
 
@@ -211,11 +223,7 @@ def _cmd_batch(args) -> int:
     if ray not in (None, "local", "auto") and Path(ray).exists():
         inputs.insert(0, ray)       # `--ray CLIP ...`: argparse took the first input for the address
         ray = "local"
-    defaults = vars(_add_reconstruct_options(argparse.ArgumentParser()).parse_args([]))
-    forwarded = []
-    for dest, default in defaults.items():
-        if getattr(args, dest) != default:
-            forwarded += [f"--{dest.replace('_', '-')}", str(getattr(args, dest))]
+    forwarded = forwarded_reconstruct_args(args)
     paper = "paper" in (args.backend, args.camera_backend, args.body_backend, args.people_backend)
     options = BatchOptions(out=Path(args.out), reconstruct_args=forwarded, blend=args.blend, fbx=args.fbx,
                            no_retry=args.no_retry, jobs=args.jobs, ray=ray, gpu=paper and args.device != "cpu",
@@ -379,7 +387,14 @@ def _add_reconstruct_options(p: argparse.ArgumentParser) -> argparse.ArgumentPar
                         "needs the paper body stage)")
     p.add_argument("--start", type=int, default=0, help="first video frame (0-based)")
     p.add_argument("--end", type=int, default=0, help="end frame, exclusive; 0 = to the end")
-    p.add_argument("--focal", type=float, help="focal length in pixels, when known")
+    lens = p.add_argument_group("lens, when known (else the camera stage estimates the focal length)")
+    lens.add_argument("--focal", type=float, help="focal length in pixels")
+    lens.add_argument("--fov", type=float, help="horizontal field of view in degrees")
+    lens.add_argument("--lens", type=float, dest="lens_mm", metavar="MM",
+                      help="focal length in mm: the 35 mm equivalent (as phone specifications give it), "
+                           "or the real one with --sensor-width")
+    lens.add_argument("--sensor-width", type=float, dest="sensor_width_mm", metavar="MM",
+                      help="with --lens: the sensor's width across the picture, in mm")
     p.add_argument("--height", type=float, help="the person's height in metres, when known")
     p.add_argument("--people", default="all", type=_people_choice, metavar="all|main|N",
                    help="who is reconstructed: every tracked person (default), the most prominent one "

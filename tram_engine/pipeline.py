@@ -24,6 +24,7 @@ from . import __version__
 from .body.lite import BodyTrack, fit_body, smpl_keypoints
 from .camera.base import CameraEstimate
 from .camera.gravity import rotation_between
+from .camera.lens import focal_pixels
 from .contract import CameraTrack, Result, Source, save_result
 from .people import detect_people, load_people, save_people, select_people
 from .people.lite import BACKEND as PEOPLE_BACKEND
@@ -58,7 +59,10 @@ class ReconstructOptions:
     frames: str = "decoded"          # "tram": every frame through JPEG q95 and back, as TRAM reads its frames
     start: int = 0
     end: int | None = None
-    focal: float | None = None
+    focal: float | None = None       # the lens, when the user knows it (tram_engine.camera.lens): pixels,
+    fov: float | None = None         # the horizontal field of view in degrees,
+    lens_mm: float | None = None     # or millimetres (35 mm equivalent, or with the sensor's width)
+    sensor_width_mm: float | None = None
     height: float | None = None
     device: str = "auto"
     precision: str = "fp32"          # paper networks: fp32, bf16 or fp16 (autocast)
@@ -138,6 +142,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     end = min(options.end or source.frame_count, source.frame_count)
     if not 0 <= start < end:
         raise ValueError(f"{video}: frame range {start}..{end} is empty (the video has {source.frame_count} frames)")
+    focal = focal_pixels(source.width, source.height, options.focal, options.fov, options.lens_mm,
+                         options.sensor_width_mm)
     output = Path(output)
     result_path = output if output.suffix == ".npz" else output.with_suffix(".npz")
     cache = Path(options.cache_dir) if options.cache_dir else result_path.parent / f"{result_path.stem}.tram-cache"
@@ -179,7 +185,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         if paper_files.get("depth") else ()
     camera_key = ("paper:droid", _file_fingerprint(paper_files["droid"])) if camera_backend == "paper" else ("lite",)
     people_made = (people_stage.dir.name, people_stage.digest)
-    camera_stage = _Stage(cache, "camera", _key(*people_made, options.focal, *camera_key, *depth_key))
+    camera_stage = _Stage(cache, "camera", _key(*people_made, focal, *camera_key, *depth_key))
     if camera_stage.done:
         camera = _load_camera(camera_stage.dir / "camera.npz")
     else:
@@ -192,7 +198,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
             from .body.paper import resolve_device
 
             device = str(resolve_device(options.device))
-        camera = estimate_camera((img for _, img in source.frames(start, end)), masks, focal=options.focal,
+        camera = estimate_camera((img for _, img in source.frames(start, end)), masks, focal=focal,
                                  reporter=reporter, start=start, workdir=str(folder / "work"),
                                  backend=camera_backend, weights=paper_files.get("droid"),
                                  device=device)

@@ -148,6 +148,22 @@ def test_a_stage_redone_under_the_same_key_redoes_the_stages_after_it(tennis_run
     assert depth(second) > 1.03 * depth(first)
 
 
+def test_a_lens_the_user_knows_is_the_camera_focal(tennis_run, tmp_path):
+    from tram_engine.pipeline import ReconstructOptions, reconstruct
+
+    video, out, _ = tennis_run
+    result = reconstruct(video, tmp_path / "a.npz", ReconstructOptions(end=40, lens_mm=26, cache_dir=str(tmp_path)))
+    W, H = result.source.width, result.source.height
+    assert result.camera.intrinsics[0] == pytest.approx(26 * np.hypot(W, H) / 43.267, rel=1e-4)
+    assert result.camera.intrinsics[1] == result.camera.intrinsics[0]
+    assert result.camera.focal_source == "user" and result.settings["lens_mm"] == 26
+    command = ["reconstruct", str(video), "-o", str(tmp_path / "b.npz"), "--focal", "900", "--fov", "60"]
+    done = subprocess.run([sys.executable, "-m", "tram_engine", *command], capture_output=True, text=True, cwd=ROOT,
+                          timeout=600)
+    assert done.returncode == 2 and "error: give one of --focal, --fov" in done.stderr
+    assert not (tmp_path / "b.tram-cache").exists()          # refused before any stage ran
+
+
 def test_paper_scale_comes_from_the_depth_model(tmp_path, monkeypatch):
     """On a moving camera (rendered tiny walk-along) the camera stage runs the depth backend on its
     keyframes and the person-based scale is skipped."""
