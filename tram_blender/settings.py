@@ -21,6 +21,7 @@ class Settings:
     cache_dir: str = ""
     people: str = "all"           # the engine's --people: all, main or a count N
     max_people: int = 8
+    lens: tuple = ()              # the engine's lens option and value, e.g. ("--fov", 70.0); () = estimate it
 
 
 def get_settings(context=None) -> Settings:

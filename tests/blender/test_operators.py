@@ -235,3 +235,51 @@ def test_reconstruct_request_passes_the_people_choice(clean_scene, tmp_path):
     wm.tram_people = "MAIN"
     assert people_choice(wm) == ("main", 2)
     wm.tram_people = "ALL"
+
+
+def test_reconstruct_request_passes_the_lens_choice(clean_scene, tmp_path):
+    from tram_blender.ops.reconstruct import lens_choice
+
+    video = _write_video(tmp_path / "walk.mp4")
+    source = VideoSource(str(video), "walk", 0, 10, 50, 25.0)
+    wm = bpy.context.window_manager
+    assert lens_choice(wm) == ()
+    command = make_request(bpy.context, source, Settings(engine_python="/usr/bin/python3",
+                                                         cache_dir=str(tmp_path))).command
+    assert not {"--focal", "--fov", "--lens"} & set(command)
+    wm.tram_lens, wm.tram_fov_deg = "FOV", 64.5
+    settings = Settings(engine_python="/usr/bin/python3", cache_dir=str(tmp_path), lens=lens_choice(wm))
+    command = make_request(bpy.context, source, settings).command
+    assert command[command.index("--fov") + 1] == "64.5"
+    wm.tram_lens, wm.tram_lens_mm = "MM", 26.0
+    assert lens_choice(wm) == ("--lens", 26.0)
+    wm.tram_lens, wm.tram_focal_px = "PIXELS", 1962.0
+    assert lens_choice(wm) == ("--focal", 1962.0)
+    wm.tram_lens = "AUTO"
+
+
+class _PropLayout:
+    """Stands in for a UI layout (draw() never runs headless): records the properties drawn."""
+
+    def __init__(self, drawn):
+        self.drawn = drawn
+
+    def prop(self, owner, name, **kwargs):
+        assert hasattr(owner, name), name        # a real property, not just spelled
+        self.drawn.append(name)
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: self
+
+
+def test_panel_draws_the_lens_value_of_the_chosen_kind(clean_scene):
+    from tram_blender.ui.panels import draw_tram_panel
+
+    wm = bpy.context.window_manager
+    for choice, field in (("AUTO", None), ("PIXELS", "tram_focal_px"), ("FOV", "tram_fov_deg"), ("MM", "tram_lens_mm")):
+        wm.tram_lens = choice
+        drawn = []
+        draw_tram_panel(_PropLayout(drawn), bpy.context)
+        values = {"tram_focal_px", "tram_fov_deg", "tram_lens_mm"} & set(drawn)
+        assert "tram_lens" in drawn and values == ({field} if field else set())
+    wm.tram_lens = "AUTO"

@@ -45,6 +45,9 @@ def make_request(context, source: VideoSource, settings) -> ReconstructRequest:
     if settings.person_height > 0:
         args += ["--height", f"{settings.person_height:.3f}"]
     args += ["--people", str(settings.people), "--max-people", str(settings.max_people)]
+    if settings.lens:
+        flag, value = settings.lens
+        args += [flag, f"{value:g}"]
     return ReconstructRequest(source, output, engine_command(settings.engine_python, *args))
 
 
@@ -126,6 +129,7 @@ class TRAM_OT_reconstruct(bpy.types.Operator):
         if self.person_height > 0:
             settings.person_height = self.person_height
         settings.people, settings.max_people = people_choice(context.window_manager)
+        settings.lens = lens_choice(context.window_manager)
         if self.video:
             path = bpy.path.abspath(self.video)
             source = VideoSource(path, Path(path).stem, 0, 0, 1, 0.0)
@@ -239,8 +243,32 @@ def people_choice(wm) -> tuple[str, int]:
     return "all", max_people
 
 
+LENS_FLAGS = {"PIXELS": ("--focal", "tram_focal_px"), "FOV": ("--fov", "tram_fov_deg"),
+              "MM": ("--lens", "tram_lens_mm")}
+
+
+def lens_choice(wm) -> tuple:
+    """The panel's Lens choice as the engine's option and value, or () to let the engine estimate it."""
+    choice = getattr(wm, "tram_lens", "AUTO")
+    if choice not in LENS_FLAGS:
+        return ()
+    flag, prop = LENS_FLAGS[choice]
+    return flag, float(getattr(wm, prop))
+
+
 def register():
     wm = bpy.types.WindowManager
+    wm.tram_lens = bpy.props.EnumProperty(name="Lens", default="AUTO", items=[
+        ("AUTO", "Estimate", "The engine estimates the focal length from the footage"),
+        ("PIXELS", "Pixels", "Focal length in pixels"),
+        ("FOV", "Field of View", "Horizontal field of view"),
+        ("MM", "35 mm Equiv.", "Focal length in mm, 35 mm equivalent (as phone specifications give it)")])
+    wm.tram_focal_px = FloatProperty(name="Focal", default=1000.0, min=1.0, max=100000.0,
+                                     description="Focal length in pixels of the video")
+    wm.tram_fov_deg = FloatProperty(name="FOV", default=70.0, min=1.0, max=170.0,
+                                    description="Horizontal field of view in degrees")
+    wm.tram_lens_mm = FloatProperty(name="Focal", default=26.0, min=1.0, max=2000.0, unit="CAMERA",
+                                    description="Focal length in mm, 35 mm equivalent")
     wm.tram_people = bpy.props.EnumProperty(name="People", default="ALL", items=[
         ("ALL", "All", "Reconstruct every tracked person"),
         ("MAIN", "Main", "Only the most prominent person (size x time in view)"),
@@ -263,6 +291,6 @@ def unregister():
     bpy.utils.unregister_class(TRAM_OT_reconstruct)
     wm = bpy.types.WindowManager
     for name in ("tram_progress", "tram_status", "tram_running", "tram_people", "tram_people_count",
-                 "tram_max_people"):
+                 "tram_max_people", "tram_lens", "tram_focal_px", "tram_fov_deg", "tram_lens_mm"):
         if hasattr(wm, name):
             delattr(wm, name)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import bpy
 
+from ..ops.reconstruct import LENS_FLAGS
 from ..sources import active_video_source
 
 
@@ -30,6 +31,10 @@ def draw_tram_panel(layout, context) -> None:
             row.prop(wm, "tram_people_count", text="")
         if wm.tram_people != "MAIN":
             layout.prop(wm, "tram_max_people")
+        row = layout.row(align=True)
+        row.prop(wm, "tram_lens", text="Lens")
+        if wm.tram_lens != "AUTO":
+            row.prop(wm, LENS_FLAGS[wm.tram_lens][1], text="")
     col = layout.column(align=True)
     col.operator("tram.import_result", icon="IMPORT")
     col.operator("tram.import_tram_folder", icon="FILE_FOLDER")
