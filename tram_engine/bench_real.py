@@ -133,6 +133,8 @@ CLIP_COLUMNS = [
     ("root_v95", lambda r, c, p: p.get("root_speed_p95_mps"), "{:.2f}"),
     ("contact", lambda r, c, p: p.get("contact_share"), "{:.0%}"),
     ("foot_h_m", lambda r, c, p: p.get("contact_foot_height_m"), "{:.2f}"),
+    ("steps/min", lambda r, c, p: p.get("cadence_spm"), "{:.0f}"),
+    ("step_m", lambda r, c, p: p.get("step_length_m"), "{:.2f}"),
     ("jump_%w", lambda r, c, p: p.get("root_jump_pct_width"), "{:.1f}"),
     ("reproj_px", lambda r, c, p: p.get("reprojection_px"), "{:.1f}"),
     ("reproj_%box", lambda r, c, p: p.get("reprojection_pct_box"), "{:.1f}"),

@@ -163,7 +163,8 @@ def _cmd_reconstruct(args) -> int:
     reporter = _reporter(args)
     options = ReconstructOptions(backend=args.backend, start=args.start, end=args.end or None, focal=args.focal,
                                  fov=args.fov, lens_mm=args.lens_mm, sensor_width_mm=args.sensor_width_mm,
-                                 height=args.height, device=args.device, precision=args.precision,
+                                 height=args.height, capture_fps=args.capture_fps, device=args.device,
+                                 precision=args.precision,
                                  depth_model=args.depth_model, camera_backend=args.camera_backend,
                                  body_backend=args.body_backend, people_backend=args.people_backend,
                                  models=args.models, cache_dir=args.cache, people=args.people,
@@ -396,6 +397,9 @@ def _add_reconstruct_options(p: argparse.ArgumentParser) -> argparse.ArgumentPar
     lens.add_argument("--sensor-width", type=float, dest="sensor_width_mm", metavar="MM",
                       help="with --lens: the sensor's width across the picture, in mm")
     p.add_argument("--height", type=float, help="the person's height in metres, when known")
+    p.add_argument("--capture-fps", type=float, metavar="FPS",
+                   help="the rate the footage was filmed at, where it plays slower (slow motion: e.g. 120 for a "
+                        "120 fps clip played at 30); speeds are measured on that clock, frames stay the video's")
     p.add_argument("--people", default="all", type=_people_choice, metavar="all|main|N",
                    help="who is reconstructed: every tracked person (default), the most prominent one "
                         "(size x time in view), or the N most prominent")

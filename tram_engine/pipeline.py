@@ -26,6 +26,7 @@ from .camera.base import CameraEstimate
 from .camera.gravity import rotation_between
 from .camera.lens import focal_pixels
 from .contract import CameraTrack, Result, Source, save_result
+from .metrics.plausibility import slow_motion_warning
 from .people import detect_people, load_people, save_people, select_people
 from .people.lite import BACKEND as PEOPLE_BACKEND
 from .people.lite import resolve_detector
@@ -60,6 +61,7 @@ class ReconstructOptions:
     start: int = 0
     end: int | None = None
     focal: float | None = None       # the lens, when the user knows it (tram_engine.camera.lens): pixels,
+    capture_fps: float | None = None  # the rate the footage was filmed at, where it plays at another (slow motion)
     fov: float | None = None         # the horizontal field of view in degrees,
     lens_mm: float | None = None     # or millimetres (35 mm equivalent, or with the sensor's width)
     sensor_width_mm: float | None = None
@@ -144,6 +146,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         raise ValueError(f"{video}: frame range {start}..{end} is empty (the video has {source.frame_count} frames)")
     focal = focal_pixels(source.width, source.height, options.focal, options.fov, options.lens_mm,
                          options.sensor_width_mm)
+    if options.capture_fps is not None and not options.capture_fps > 0:
+        raise ValueError(f"--capture-fps {options.capture_fps:g}: the rate it was filmed at must be positive")
     output = Path(output)
     result_path = output if output.suffix == ".npz" else output.with_suffix(".npz")
     cache = Path(options.cache_dir) if options.cache_dir else result_path.parent / f"{result_path.stem}.tram-cache"
@@ -268,7 +272,8 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
     rows = body.frames - start
     R, C = camera.R.copy(), camera.t.copy()
     warnings = list(camera.warnings)
-    fps = float(source.fps or 30.0)
+    capture_fps = getattr(options, "capture_fps", None)
+    fps = float(capture_fps or source.fps or 30.0)      # speeds and filters run on the real world's clock
     # A camera that only turns has no path to scale.
     scaled_by_people = not camera.scale_source.startswith("depth:") and not camera.static \
         and not camera.stats.get("motion_class", "").startswith("rotation")
@@ -307,7 +312,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         warnings += [f"person_{b.track_id}: {w}" if len(bodies) > 1 else w for w in b.warnings]
     result = Result(
         source=Source(video=str(video.resolve()), fps=fps, width=source.width, height=source.height,
-                      frame_count=source.frame_count, frame_range=(start, end)),
+                      frame_count=source.frame_count, frame_range=(start, end), capture_fps=capture_fps),
         camera=CameraTrack(intrinsics=camera.intrinsics, R=R, t=C, valid=camera.valid, static=camera.static,
                            scale=float(scale_info.get("scale", 1.0)), scale_source=scale_info["source"],
                            focal_source=camera.focal_source),
@@ -328,6 +333,9 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         result.extra["floor_shift_m"] = -floor
     for person in result.people:
         smooth_root_and_plant(person, fps, result.camera.t[person.frames - start])
+        slow = slow_motion_warning(person, fps)
+        if slow:
+            result.warnings.append(f"{person.name}: {slow}" if len(result.people) > 1 else slow)
     return result
 
 

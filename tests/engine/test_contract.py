@@ -118,6 +118,7 @@ def test_newer_version_is_refused_with_advice(tmp_path, rng):
     (lambda h: h.update(version="1"), "header.version"),
     (lambda h: h["source"].update(fps=0), "source.fps"),
     (lambda h: h["source"].update(frame_range=[10, 5]), "source.frame_range"),
+    (lambda h: h["source"].update(capture_fps=-120), "source.capture_fps"),
     (lambda h: h["source"].pop("fps"), "malformed header"),
     (lambda h: h["backends"].update(teleport="x"), "unknown stage"),
 ])
@@ -126,6 +127,16 @@ def test_bad_header_values(tmp_path, rng, edit, message):
     _edit_header(path, edit)
     with pytest.raises(ResultFileError, match=message):
         load_result(path)
+
+
+def test_capture_rate_round_trips_and_sets_the_clock(tmp_path, rng):
+    result = random_result(rng)
+    assert result.source.capture_fps is None and result.source.clock_fps == result.source.fps
+    plain = save_result(result, tmp_path / "plain.npz")
+    assert "capture_fps" not in json.loads(_arrays(plain)["header"].tobytes())["source"]   # readers before it
+    result.source.capture_fps = 120.0
+    back = load_result(save_result(result, tmp_path / "slow.npz"))
+    assert back.source.capture_fps == 120.0 and back.source.clock_fps == 120.0 and back.source.fps == result.source.fps
 
 
 def test_truncated_and_foreign_files(tmp_path, rng):

@@ -28,6 +28,7 @@ def _header_dict(result: Result) -> dict:
         "source": {
             "video": s.video, "fps": float(s.fps), "width": int(s.width), "height": int(s.height),
             "frame_count": int(s.frame_count), "frame_range": [int(s.frame_range[0]), int(s.frame_range[1])],
+            **({"capture_fps": float(s.capture_fps)} if s.capture_fps else {}),
         },
         "backends": dict(result.backends),
         "settings": result.settings,
@@ -144,6 +145,7 @@ def _from_parts(header: dict, arrays: dict, where: str) -> Result:
         video=str(src["video"]), fps=float(src["fps"]), width=int(src["width"]), height=int(src["height"]),
         frame_count=int(src["frame_count"]),
         frame_range=(int(src["frame_range"][0]), int(src["frame_range"][1])),
+        capture_fps=float(src["capture_fps"]) if src.get("capture_fps") is not None else None,
     )
     cam_meta = header.get("camera", {})
     camera = CameraTrack(
@@ -213,6 +215,9 @@ def _validate(result: Result, where: str) -> None:
     s = result.source
     if not (np.isfinite(s.fps) and s.fps > 0):
         raise ResultFileError(f"{where}: field 'source.fps' is {s.fps!r}, expected a positive number")
+    if s.capture_fps is not None and not (np.isfinite(s.capture_fps) and s.capture_fps > 0):
+        raise ResultFileError(f"{where}: field 'source.capture_fps' is {s.capture_fps!r}, expected a positive number "
+                              "(or no field: filmed at the rate it plays)")
     if s.width <= 0 or s.height <= 0:
         raise ResultFileError(f"{where}: field 'source.width/height' is {s.width}x{s.height}, expected positive")
     start, end = s.frame_range

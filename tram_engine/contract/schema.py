@@ -50,10 +50,16 @@ class Source:
     height: int
     frame_count: int
     frame_range: tuple[int, int]
+    capture_fps: float | None = None   # the rate it was filmed at, where it plays at another (slow motion)
 
     @property
     def num_frames(self) -> int:
         return self.frame_range[1] - self.frame_range[0]
+
+    @property
+    def clock_fps(self) -> float:
+        """Frames per second of real time: what speeds are measured by."""
+        return float(self.capture_fps or self.fps or 30.0)
 
 
 @dataclass

@@ -85,6 +85,50 @@ def _planted_feet(joints_world: np.ndarray, frames: np.ndarray, fps: float):
     return planted, heights[rows, slower]
 
 
+ANKLES = (7, 8)
+STEP_SWING_M = 0.08              # the feet pass each other by this much along the body's facing for a step
+
+
+def gait(person, fps: float) -> dict:
+    """Steps of a walking or running person: a step is the lead foot changing, the ankles' separation
+    along the body's facing (SMPL +Z) swinging from beyond +STEP_SWING_M to beyond -STEP_SWING_M or back.
+    Cadence from the median frames between steps (within runs of frames, under 3 s apart), the step
+    length from the pelvis's ground travel between them. Empty without three steps."""
+    joints, frames = person.joints_world, np.asarray(person.frames)
+    facing = np.asarray(person.global_orient_world)[:, :, 2].copy()
+    facing[:, 2] = 0.0
+    facing /= np.maximum(np.linalg.norm(facing, axis=1, keepdims=True), 1e-9)
+    lead = np.einsum("fi,fi->f", joints[:, ANKLES[0]] - joints[:, ANKLES[1]], facing)
+    steps, gaps, travel = [], [], []
+    for run in frame_runs(frames):
+        side, last = 0, None
+        for k in range(run.start, run.stop):
+            now = 1 if lead[k] > STEP_SWING_M else -1 if lead[k] < -STEP_SWING_M else 0
+            if now and now != side:
+                if side:
+                    steps.append(k)
+                    if last is not None and frames[k] - frames[last] < 3 * fps:
+                        gaps.append(frames[k] - frames[last])
+                        travel.append(np.linalg.norm(joints[k, PELVIS, :2] - joints[last, PELVIS, :2]))
+                    last = k
+                side = now
+    if len(steps) < 3 or len(gaps) < 2:
+        return {}
+    return {"steps": len(steps), "cadence_spm": float(60.0 * fps / np.median(gaps)),
+            "step_length_m": float(np.median(travel))}
+
+
+def slow_motion_warning(person, fps: float, limits=None) -> str | None:
+    """The warning for a person whose strides come too seldom for real time, else None."""
+    limits = limits or LIMITS
+    g = gait(person, fps)
+    if not g or g["step_length_m"] < limits.stride_step_m or g["cadence_spm"] >= limits.slow_cadence_spm:
+        return None
+    return (f"{g['cadence_spm']:.0f} steps a minute of {g['step_length_m']:.2f} m: walking is 100-130, running "
+            f"150-190, so the footage is probably slow motion and speeds here are on its playback clock; give "
+            f"--capture-fps (the rate it was filmed at) for real-time speeds")
+
+
 def _reprojection(person, camera, rows: np.ndarray, keypoints: Keypoints2D) -> tuple[float | None, float | None]:
     """Median distance (px, and % of the keypoints' box height) between the body's joints drawn
     through the camera and the detector's keypoints with visibility > 0.5."""
@@ -118,7 +162,7 @@ def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict
     s, camera = result.source, result.camera
     frames = np.asarray(person.frames)
     rows = frames - s.frame_range[0]
-    fps = float(s.fps or 30.0)
+    fps = s.clock_fps
     out = {"id": int(person.track_id), "name": person.name, "frames": int(len(frames)),
            "coverage": len(frames) / max(s.num_frames, 1), "height_m": stature(person.rest_joints)}
     if len(frames) < 2:
@@ -127,6 +171,7 @@ def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict
         windowed_speed(person.joints_world[:, PELVIS], frames, fps))
     planted, sole = _planted_feet(person.joints_world, frames, fps)
     out["contact_share"] = float(planted.mean())
+    out.update(gait(person, fps))
     # A foot below the frame's edge was placed by the pose model's guess: its height says nothing.
     judged = planted & _feet_in_picture(person, camera, rows, s.width, s.height)
     if judged.any():
@@ -153,7 +198,7 @@ def camera_motion_class(result) -> str:
 
 def measure_camera(result) -> dict:
     s, c = result.source, result.camera
-    fps = float(s.fps or 30.0)
+    fps = s.clock_fps
     fx, fy = float(c.intrinsics[0]), float(c.intrinsics[1])
     forward = c.R[:, :, 2]                    # the optical axis (OpenCV z) in the world
     out = {"motion": camera_motion_class(result), "registered": float(np.mean(c.valid)),
@@ -210,6 +255,8 @@ class Limits:
     contact_within_10cm: float = 0.8        # share of planted-foot frames with the sole within 10 cm of the floor
     contact_share: float = 0.2              # walking or standing people plant a foot this often
     walking_speed_mps: float = 2.0          # above this median root speed a person runs (or flies): not judged
+    slow_cadence_spm: float = 70.0          # fewer steps a minute, each a real stride, is slow motion
+    stride_step_m: float = 0.45             # (a slow stroll takes 80-100 steps a minute, shorter than this)
     root_jump_pct_width: float = 20.0       # more between consecutive frames is a switch or a broken camera
     reprojection_pct_box: float = 10.0      # the body drawn through the camera lands on the person
     registered: float = 0.8                 # frames with a measured camera pose, moving cameras
@@ -233,6 +280,7 @@ CHECK_WARNINGS = {
     "registered": ("registered", "interpolated"),
     "scale_agreement": ("disagree",),
     "camera_height": ("camera height", "camera is high"),
+    "cadence": ("slow motion",),
 }
 
 
@@ -323,6 +371,10 @@ def judge(numbers: dict, limits: Limits = LIMITS) -> Verdict:
         within = p.get("contact_within_10cm")
         check("feet_on_floor", who, within, within is None or within >= limits.contact_within_10cm,
               f">= {limits.contact_within_10cm:.0%} of planted frames within 10 cm")
+        cadence, step = p.get("cadence_spm"), p.get("step_length_m")
+        check("cadence", who, cadence, cadence is None or step < limits.stride_step_m
+              or cadence >= limits.slow_cadence_spm,
+              f">= {limits.slow_cadence_spm:g} steps/min where steps are {limits.stride_step_m:g} m or longer")
         jump = p.get("root_jump_pct_width")
         check("root_jump", who, jump, jump is None or jump <= limits.root_jump_pct_width,
               f"<= {limits.root_jump_pct_width:g}% of width")
