@@ -22,6 +22,7 @@ class Settings:
     people: str = "all"           # the engine's --people: all, main or a count N
     max_people: int = 8
     lens: tuple = ()              # the engine's lens option and value, e.g. ("--fov", 70.0); () = estimate it
+    capture_fps: float = 0.0      # the rate the footage was filmed at (slow motion); 0 = the rate it plays
 
 
 def get_settings(context=None) -> Settings:

@@ -256,6 +256,10 @@ def test_reconstruct_request_passes_the_lens_choice(clean_scene, tmp_path):
     wm.tram_lens, wm.tram_focal_px = "PIXELS", 1962.0
     assert lens_choice(wm) == ("--focal", 1962.0)
     wm.tram_lens = "AUTO"
+    assert "--capture-fps" not in command
+    settings = Settings(engine_python="/usr/bin/python3", cache_dir=str(tmp_path), capture_fps=119.88)
+    command = make_request(bpy.context, source, settings).command
+    assert command[command.index("--capture-fps") + 1] == "119.88"
 
 
 class _PropLayout:
@@ -281,5 +285,5 @@ def test_panel_draws_the_lens_value_of_the_chosen_kind(clean_scene):
         drawn = []
         draw_tram_panel(_PropLayout(drawn), bpy.context)
         values = {"tram_focal_px", "tram_fov_deg", "tram_lens_mm"} & set(drawn)
-        assert "tram_lens" in drawn and values == ({field} if field else set())
+        assert {"tram_lens", "tram_capture_fps"} <= set(drawn) and values == ({field} if field else set())
     wm.tram_lens = "AUTO"

@@ -48,6 +48,8 @@ def make_request(context, source: VideoSource, settings) -> ReconstructRequest:
     if settings.lens:
         flag, value = settings.lens
         args += [flag, f"{value:g}"]
+    if settings.capture_fps > 0:
+        args += ["--capture-fps", f"{settings.capture_fps:g}"]
     return ReconstructRequest(source, output, engine_command(settings.engine_python, *args))
 
 
@@ -130,6 +132,7 @@ class TRAM_OT_reconstruct(bpy.types.Operator):
             settings.person_height = self.person_height
         settings.people, settings.max_people = people_choice(context.window_manager)
         settings.lens = lens_choice(context.window_manager)
+        settings.capture_fps = float(getattr(context.window_manager, "tram_capture_fps", 0.0))
         if self.video:
             path = bpy.path.abspath(self.video)
             source = VideoSource(path, Path(path).stem, 0, 0, 1, 0.0)
@@ -267,6 +270,9 @@ def register():
                                      description="Focal length in pixels of the video")
     wm.tram_fov_deg = FloatProperty(name="FOV", default=70.0, min=1.0, max=170.0,
                                     description="Horizontal field of view in degrees")
+    wm.tram_capture_fps = FloatProperty(name="Filmed At", default=0.0, min=0.0, max=10000.0,
+                                        description="Frames per second the footage was filmed at, where it plays "
+                                                    "slower (slow motion); 0 = the rate it plays at")
     wm.tram_lens_mm = FloatProperty(name="Focal", default=26.0, min=1.0, max=2000.0, unit="CAMERA",
                                     description="Focal length in mm, 35 mm equivalent")
     wm.tram_people = bpy.props.EnumProperty(name="People", default="ALL", items=[
@@ -291,6 +297,6 @@ def unregister():
     bpy.utils.unregister_class(TRAM_OT_reconstruct)
     wm = bpy.types.WindowManager
     for name in ("tram_progress", "tram_status", "tram_running", "tram_people", "tram_people_count",
-                 "tram_max_people", "tram_lens", "tram_focal_px", "tram_fov_deg", "tram_lens_mm"):
+                 "tram_max_people", "tram_lens", "tram_focal_px", "tram_fov_deg", "tram_lens_mm", "tram_capture_fps"):
         if hasattr(wm, name):
             delattr(wm, name)

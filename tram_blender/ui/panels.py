@@ -35,6 +35,7 @@ def draw_tram_panel(layout, context) -> None:
         row.prop(wm, "tram_lens", text="Lens")
         if wm.tram_lens != "AUTO":
             row.prop(wm, LENS_FLAGS[wm.tram_lens][1], text="")
+        layout.prop(wm, "tram_capture_fps")
     col = layout.column(align=True)
     col.operator("tram.import_result", icon="IMPORT")
     col.operator("tram.import_tram_folder", icon="FILE_FOLDER")
