@@ -311,8 +311,9 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
     for b in bodies:
         warnings += [f"person_{b.track_id}: {w}" if len(bodies) > 1 else w for w in b.warnings]
     result = Result(
-        source=Source(video=str(video.resolve()), fps=fps, width=source.width, height=source.height,
-                      frame_count=source.frame_count, frame_range=(start, end), capture_fps=capture_fps),
+        source=Source(video=str(video.resolve()), fps=float(source.fps or 30.0), width=source.width,
+                      height=source.height, frame_count=source.frame_count, frame_range=(start, end),
+                      capture_fps=capture_fps),
         camera=CameraTrack(intrinsics=camera.intrinsics, R=R, t=C, valid=camera.valid, static=camera.static,
                            scale=float(scale_info.get("scale", 1.0)), scale_source=scale_info["source"],
                            focal_source=camera.focal_source),

@@ -164,6 +164,26 @@ def test_a_lens_the_user_knows_is_the_camera_focal(tennis_run, tmp_path):
     assert not (tmp_path / "b.tram-cache").exists()          # refused before any stage ran
 
 
+def test_a_capture_rate_puts_speeds_on_the_real_clock_and_keeps_the_video_timing(tennis_run, tmp_path):
+    """Told the tennis clip was filmed at twice the rate it plays, the same steps take half the time."""
+    import shutil
+
+    from tram_engine.metrics.plausibility import measure
+    from tram_engine.pipeline import ReconstructOptions, reconstruct
+
+    video, out, _ = tennis_run
+    cache = tmp_path / "cache"
+    shutil.copytree(out.parent / "tennis.tram-cache", cache)
+    plain = load_result(out.with_suffix(".npz"))
+    slow = reconstruct(video, tmp_path / "slow.npz", ReconstructOptions(cache_dir=str(cache),
+                                                                          capture_fps=2 * plain.source.fps))
+    assert slow.source.fps == plain.source.fps and slow.source.capture_fps == 2 * plain.source.fps
+    assert load_result(tmp_path / "slow.npz").source.capture_fps == 2 * plain.source.fps
+    np.testing.assert_array_equal(slow.people[0].frames, plain.people[0].frames)
+    speed = [measure(r)["people"][0]["root_speed_median_mps"] for r in (plain, slow)]
+    assert speed[1] / speed[0] == pytest.approx(2.0, rel=0.25)
+
+
 def test_paper_scale_comes_from_the_depth_model(tmp_path, monkeypatch):
     """On a moving camera (rendered tiny walk-along) the camera stage runs the depth backend on its
     keyframes and the person-based scale is skipped."""
