@@ -25,6 +25,7 @@ from .body.lite import BodyTrack, fit_body, smpl_keypoints
 from .camera.base import CameraEstimate
 from .camera.gravity import rotation_between
 from .camera.lens import focal_pixels
+from .camera.lite import BACKEND as LITE_CAMERA_BACKEND
 from .contract import CameraTrack, Result, Source, save_result
 from .metrics.plausibility import slow_motion_warning
 from .people import detect_people, load_people, save_people, select_people
@@ -187,7 +188,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
 
     depth_key = ("depth", options.depth_model, _file_fingerprint(paper_files["depth"]), options.precision) \
         if paper_files.get("depth") else ()
-    camera_key = ("paper:droid", _file_fingerprint(paper_files["droid"])) if camera_backend == "paper" else ("lite",)
+    camera_key = ("paper:droid", _file_fingerprint(paper_files["droid"])) if camera_backend == "paper" else (
+        "lite", LITE_CAMERA_BACKEND)
     people_made = (people_stage.dir.name, people_stage.digest)
     camera_stage = _Stage(cache, "camera", _key(*people_made, focal, *camera_key, *depth_key))
     if camera_stage.done:

@@ -152,6 +152,11 @@ def test_focal_search_reuses_its_map_of_every_keyframe(tiny_walk):
     est = lite.estimate(frames, masks)
     assert est.stats["maps"] == 0                      # no mapping after the search's own
     assert abs(est.intrinsics[0] / gt.K[0, 0] - 1) <= 0.05
+    # The map measures its focal: the focals it is consistent with (measured: 255-312 px, errors within
+    # 5%) hold the true one and span less than the 1.4x that leaves a focal to the lens prior.
+    low, high = est.stats["focal_consistent_px"]
+    assert low <= gt.K[0, 0] <= high and high / low < 1.4
+    assert est.focal_source == "estimated:bundle-adjustment" and not any("barely" in w for w in est.warnings)
     again = lite.estimate(frames, masks)               # one COLMAP thread: the same camera, bit for bit
     assert np.array_equal(again.intrinsics, est.intrinsics) and np.array_equal(again.R, est.R)
     assert np.array_equal(again.t, est.t)

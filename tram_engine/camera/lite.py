@@ -30,11 +30,15 @@ from .base import CameraEstimate
 from .keyframe_map import (MAX_FINAL_FOCAL_CHANGE, MIN_SEARCH_KEYFRAMES, SEARCH_KEYFRAMES, KeyframeMap, map_key,
                            densify_keyframes, keyframe_poses, map_is_sound, map_keyframes, pinhole_params,
                            search_focal)
+from .focal_profile import TOLERANCE, held_map, plausible_factor, profile_focal
 from .keyframes import select_keyframes
 from .overlay import screen_fixed_mask
 from .rotation import ZOOM_FACTOR, analyse, chain_rotations, focal_from_homographies
 
 log = logging.getLogger(__name__)
+
+# Part of the camera stage's cache key: a change that moves cameras changes it (2: the focal profile).
+BACKEND = "colmap-2"
 
 PROCESS_WIDTH = 640          # frames are mapped at most this wide
 MASK_DILATION_PX = 4         # at the processing size
@@ -137,10 +141,14 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             if rec is not searched:
                 focal_trials.append((K_small[0], final, rec.compute_mean_reprojection_error()))
             reporter.progress("camera", 0, n, f"focal {final / scale:.0f} px")
-        t_map = time.perf_counter()
         if rec is None or rec.num_reg_images() < 2:
             raise RuntimeError("the camera could not be reconstructed: too little texture or parallax outside the "
                                "person masks (try --focal, or check the masks)")
+        focal_stats, focal_warnings = {}, []
+        if search:
+            rec, focal_source, focal_stats, focal_warnings = _judge_focal(pycolmap, rec, grays[0].shape, scale,
+                                                                          options.threads, focal_source)
+        t_map = time.perf_counter()
         cam = next(iter(rec.cameras.values()))
         fx_s, fy_s, cx_s, cy_s = pinhole_params(cam)
         K_small = np.array([fx_s, fy_s, cx_s, cy_s])
@@ -167,6 +175,7 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         if jumps:
             est.warnings.append(f"the camera path jumps between two keyframes after {maps} tries: the map may be "
                                 "split there")
+        est.warnings += focal_warnings
         if missing:
             est.warnings.append(f"{len(missing)} keyframes were not registered by SfM (frames {missing[:10]}"
                                 f"{'...' if len(missing) > 10 else ''}); their poses come from tracking")
@@ -182,12 +191,57 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
             "seconds_register": time.perf_counter() - t_map, "seconds_total": time.perf_counter() - t0,
             "process_scale": scale, "focal_px": float(K_src[0]),
             "focal_trials": [(a / scale, None if b is None else b / scale, e) for a, b, e in focal_trials],
+            **focal_stats,
         }
         reporter.progress("camera", n, n, "done")
         return est
     finally:
         if own_dir:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def _judge_focal(pycolmap, rec, small_shape, scale: float, threads: int, focal_source: str):
+    """The focal profile of the final map (tram_engine.camera.focal_profile). Where the map barely
+    measures the focal and its field of view is implausible, the map with the focal held at the
+    nearest plausible one, if that reprojects within the tolerance. -> (map, focal source, stats,
+    warnings)."""
+    from ..metrics.plausibility import LIMITS
+
+    t0 = time.perf_counter()
+    profile = profile_focal(pycolmap, rec, threads)
+    h, w = small_shape
+    lo, hi = LIMITS.fov_long_deg
+    # A hair inside the bound, so the checks that judge the result find it plausible.
+    factor = plausible_factor(profile, max(w, h), (lo + 0.1, hi - 0.1))
+    found = profile.focal
+    moved = False
+    if factor is not None:
+        # The profile's error at the plausible focal is that of its thinned map; the whole map moves
+        # only where that one is consistent.
+        _, profile_error = held_map(pycolmap, profile.thinned, factor * found, threads)
+        if profile_error <= (1 + TOLERANCE) * min(profile.errors.values()):
+            rec, _ = held_map(pycolmap, rec, factor * found, threads)
+            moved, focal_source = True, "estimated:bundle-adjustment+lens-prior"
+            profile.errors[factor] = profile_error
+    low, high, low_open, high_open = profile.consistent()
+    stats = {"focal_profile": {f"{g:g}": e for g, e in sorted(profile.errors.items())},
+             "focal_consistent_px": [low * found / scale, high * found / scale],
+             "focal_consistent_open": [low_open, high_open], "seconds_focal_profile": time.perf_counter() - t0}
+    warnings = []
+    if profile.loose():
+        def hfov(focal):
+            return np.degrees(2 * np.arctan(0.5 * w / focal))
+
+        span = (f"{'at most ' if low_open else ''}{low * found / scale:.0f} to {'at least ' if high_open else ''}"
+                f"{high * found / scale:.0f} px ({hfov(high * found):.0f}-{hfov(low * found):.0f} degrees across)")
+        kept = pinhole_params(next(iter(rec.cameras.values())))[0]
+        choice = (f"the nearest plausible lens, {kept / scale:.0f} px ({hfov(kept):.0f} degrees), is used instead of "
+                  f"{found / scale:.0f} px ({hfov(found):.0f} degrees)" if moved else
+                  f"{found / scale:.0f} px ({hfov(found):.0f} degrees) is kept")
+        warnings.append(f"the camera's motion barely measures the focal length: held anywhere from {span} the map "
+                        f"reprojects within {TOLERANCE:.0%} as well; {choice}. Give --fov or --lens if you know "
+                        "the lens")
+    return rec, focal_source, stats, warnings
 
 
 def _prepare(frames, masks, options, work: Path, reporter):
