@@ -170,7 +170,10 @@ def test_inspect_summary(tmp_path, rng):
     assert summary["people"][0]["detected_frames"] == 30 and summary["people"][1]["frame_range"] == [6, 32]
     assert summary["scale_source"] == "metric-depth:test"
     text = format_summary(summary)
-    assert "29.970 fps" in text and "#10" in text and "a warning" in text
+    assert "29.970 fps)" in text and "#10" in text and "a warning" in text
+    result.source.capture_fps = 240.0
+    text = format_summary(summarize(load_result(save_result(result, tmp_path / "slow.npz"))))
+    assert "29.970 fps, filmed at 240)" in text
 
 
 def test_cli_inspect(tmp_path, rng, capsys):

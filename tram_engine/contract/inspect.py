@@ -31,6 +31,7 @@ def summarize(result: Result) -> dict:
         "frame_range": list(s.frame_range),
         "video_frames": s.frame_count,
         "fps": s.fps,
+        "capture_fps": s.capture_fps,
         "size": [s.width, s.height],
         "focal_px": [float(c.intrinsics[0]), float(c.intrinsics[1])],
         "principal_point_px": [float(c.intrinsics[2]), float(c.intrinsics[3])],
@@ -50,7 +51,8 @@ def summarize(result: Result) -> dict:
 def format_summary(summary: dict) -> str:
     lines = [
         f"take      {summary['take'] or '-'}",
-        f"video     {summary['video']}  ({summary['size'][0]}x{summary['size'][1]}, {summary['fps']:.3f} fps)",
+        f"video     {summary['video']}  ({summary['size'][0]}x{summary['size'][1]}, {summary['fps']:.3f} fps"
+        + (f", filmed at {summary['capture_fps']:g}" if summary.get("capture_fps") else "") + ")",
         f"frames    {summary['frames']} processed: {summary['frame_range'][0]}..{summary['frame_range'][1] - 1}"
         f" of {summary['video_frames']}",
         f"focal     fx {summary['focal_px'][0]:.1f} px, fy {summary['focal_px'][1]:.1f} px ({summary['focal_source']})",
