@@ -336,7 +336,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         result.extra["floor_shift_m"] = -floor
     for person in result.people:
         smooth_root_and_plant(person, fps, result.camera.t[person.frames - start])
-        slow = slow_motion_warning(person, fps)
+        slow = slow_motion_warning(person, fps, capture_given=capture_fps is not None)
         if slow:
             result.warnings.append(f"{person.name}: {slow}" if len(result.people) > 1 else slow)
     return result

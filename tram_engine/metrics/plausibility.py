@@ -118,15 +118,18 @@ def gait(person, fps: float) -> dict:
             "step_length_m": float(np.median(travel))}
 
 
-def slow_motion_warning(person, fps: float, limits=None) -> str | None:
-    """The warning for a person whose strides come too seldom for real time, else None."""
+def slow_motion_warning(person, fps: float, capture_given: bool = False, limits=None) -> str | None:
+    """The warning for a person whose strides come too seldom for real time, else None. fps: the clock's
+    rate (the capture rate where the user gave one)."""
     limits = limits or LIMITS
     g = gait(person, fps)
     if not g or g["step_length_m"] < limits.stride_step_m or g["cadence_spm"] >= limits.slow_cadence_spm:
         return None
-    return (f"{g['cadence_spm']:.0f} steps a minute of {g['step_length_m']:.2f} m: walking is 100-130, running "
-            f"150-190, so the footage is probably slow motion and speeds here are on its playback clock; give "
-            f"--capture-fps (the rate it was filmed at) for real-time speeds")
+    pace = f"{g['cadence_spm']:.0f} steps a minute of {g['step_length_m']:.2f} m: walking is 100-130, running 150-190"
+    if capture_given:
+        return f"{pace}, so the footage is still slow motion at the --capture-fps given ({fps:g}): is it right?"
+    return (f"{pace}, so the footage is probably slow motion and speeds here are on its playback clock; give "
+            "--capture-fps (the rate it was filmed at) for real-time speeds")
 
 
 def _reprojection(person, camera, rows: np.ndarray, keypoints: Keypoints2D) -> tuple[float | None, float | None]:
