@@ -35,6 +35,8 @@ def test_the_same_walk_played_three_times_slower_is_called_slow_motion():
     assert g["cadence_spm"] == pytest.approx(60 * 2 / walk_motion.CYCLE_S / 3, rel=0.05)
     warning = slow_motion_warning(person, 40.0)
     assert warning.startswith("36 steps a minute of 0.66 m") and "--capture-fps" in warning
+    # The rate it suggests: the walk's 36 steps a minute at 40 fps would be 110 at 121 fps (filmed at 120).
+    assert "about 121 if this is a walk at 110 steps a minute" in warning
     # Given the rate it was filmed at, the clock is right again; given too low a rate, it says so.
     assert slow_motion_warning(person, 120.0, capture_given=True) is None
     assert "still slow motion at the --capture-fps given (60)" in slow_motion_warning(person, 60.0, capture_given=True)

@@ -85,6 +85,8 @@ def _planted_feet(joints_world: np.ndarray, frames: np.ndarray, fps: float):
     return planted, heights[rows, slower]
 
 
+WALK_CADENCE_SPM, RUN_CADENCE_SPM = 110.0, 170.0
+RUN_STEP_M = 0.9                 # steps this long are running ones (a fast walk's are 0.7-0.8 m)
 ANKLES = (7, 8)
 STEP_SWING_M = 0.08              # the feet pass each other by this much along the body's facing for a step
 
@@ -128,8 +130,12 @@ def slow_motion_warning(person, fps: float, capture_given: bool = False, limits=
     pace = f"{g['cadence_spm']:.0f} steps a minute of {g['step_length_m']:.2f} m: walking is 100-130, running 150-190"
     if capture_given:
         return f"{pace}, so the footage is still slow motion at the --capture-fps given ({fps:g}): is it right?"
+    # Strides this long at a real-time cadence: a run at about 170 steps a minute, else a walk at 110.
+    gait_name, usual = ("a run", RUN_CADENCE_SPM) if g["step_length_m"] >= RUN_STEP_M else ("a walk", WALK_CADENCE_SPM)
+    rate = fps * usual / g["cadence_spm"]
     return (f"{pace}, so the footage is probably slow motion and speeds here are on its playback clock; give "
-            "--capture-fps (the rate it was filmed at) for real-time speeds")
+            f"--capture-fps (the rate it was filmed at: about {rate:.0f} if this is {gait_name} at {usual:g} steps "
+            "a minute) for real-time speeds")
 
 
 def _reprojection(person, camera, rows: np.ndarray, keypoints: Keypoints2D) -> tuple[float | None, float | None]:
