@@ -62,10 +62,10 @@ class ReconstructOptions:
     start: int = 0
     end: int | None = None
     focal: float | None = None       # the lens, when the user knows it (tram_engine.camera.lens): pixels,
-    capture_fps: float | None = None  # the rate the footage was filmed at, where it plays at another (slow motion)
     fov: float | None = None         # the horizontal field of view in degrees,
     lens_mm: float | None = None     # or millimetres (35 mm equivalent, or with the sensor's width)
     sensor_width_mm: float | None = None
+    capture_fps: float | None = None  # the rate the footage was filmed at, where it plays at another (slow motion)
     height: float | None = None
     device: str = "auto"
     precision: str = "fp32"          # paper networks: fp32, bf16 or fp16 (autocast)
