@@ -173,7 +173,10 @@ def test_inspect_summary(tmp_path, rng):
     assert "29.970 fps)" in text and "#10" in text and "a warning" in text
     result.source.capture_fps = 240.0
     text = format_summary(summarize(load_result(save_result(result, tmp_path / "slow.npz"))))
-    assert "29.970 fps, filmed at 240)" in text
+    assert "29.970 fps, filmed at 240)" in text and "the footage fits" not in text
+    result.extra["camera_stats"] = {"focal_consistent_px": [432.3, 1008.7], "focal_consistent_open": [True, False]}
+    text = format_summary(summarize(load_result(save_result(result, tmp_path / "loose.npz"))))
+    assert "; the footage fits <=432 to 1009 px" in text
 
 
 def test_cli_inspect(tmp_path, rng, capsys):

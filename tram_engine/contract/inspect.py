@@ -9,6 +9,7 @@ from .schema import Result
 
 def summarize(result: Result) -> dict:
     s, c = result.source, result.camera
+    stats = result.extra.get("camera_stats", {}) if isinstance(result.extra, dict) else {}
     path_length = float(np.linalg.norm(np.diff(c.t, axis=0), axis=1).sum()) if len(c.t) > 1 else 0.0
     people = []
     for p in result.people:
@@ -36,6 +37,8 @@ def summarize(result: Result) -> dict:
         "focal_px": [float(c.intrinsics[0]), float(c.intrinsics[1])],
         "principal_point_px": [float(c.intrinsics[2]), float(c.intrinsics[3])],
         "focal_source": c.focal_source,
+        "focal_consistent_px": stats.get("focal_consistent_px"),
+        "focal_consistent_open": stats.get("focal_consistent_open"),
         "camera_static": c.static,
         "camera_valid_frames": int(np.count_nonzero(c.valid)),
         "camera_path_m": path_length,
@@ -48,6 +51,15 @@ def summarize(result: Result) -> dict:
     }
 
 
+def _consistent(summary: dict) -> str:
+    """The focals the camera's map fits within 5%, where the camera stage measured them."""
+    span, open_ends = summary.get("focal_consistent_px"), summary.get("focal_consistent_open") or (False, False)
+    if not span:
+        return ""
+    return (f"; the footage fits {'<=' if open_ends[0] else ''}{span[0]:.0f} to "
+            f"{'>=' if open_ends[1] else ''}{span[1]:.0f} px")
+
+
 def format_summary(summary: dict) -> str:
     lines = [
         f"take      {summary['take'] or '-'}",
@@ -55,7 +67,8 @@ def format_summary(summary: dict) -> str:
         + (f", filmed at {summary['capture_fps']:g}" if summary.get("capture_fps") else "") + ")",
         f"frames    {summary['frames']} processed: {summary['frame_range'][0]}..{summary['frame_range'][1] - 1}"
         f" of {summary['video_frames']}",
-        f"focal     fx {summary['focal_px'][0]:.1f} px, fy {summary['focal_px'][1]:.1f} px ({summary['focal_source']})",
+        f"focal     fx {summary['focal_px'][0]:.1f} px, fy {summary['focal_px'][1]:.1f} px ({summary['focal_source']})"
+        + _consistent(summary),
         f"camera    {'static' if summary['camera_static'] else 'moving'}, path {summary['camera_path_m']:.2f} m, "
         f"{summary['camera_valid_frames']}/{summary['frames']} frames with a pose",
         f"scale     {summary['scale']:.4f} ({summary['scale_source']})",
