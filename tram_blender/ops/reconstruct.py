@@ -270,11 +270,11 @@ def register():
                                      description="Focal length in pixels of the video")
     wm.tram_fov_deg = FloatProperty(name="FOV", default=70.0, min=1.0, max=170.0,
                                     description="Horizontal field of view in degrees")
+    wm.tram_lens_mm = FloatProperty(name="Focal", default=26.0, min=1.0, max=2000.0, unit="CAMERA",
+                                    description="Focal length in mm, 35 mm equivalent")
     wm.tram_capture_fps = FloatProperty(name="Filmed At", default=0.0, min=0.0, max=10000.0,
                                         description="Frames per second the footage was filmed at, where it plays "
                                                     "slower (slow motion); 0 = the rate it plays at")
-    wm.tram_lens_mm = FloatProperty(name="Focal", default=26.0, min=1.0, max=2000.0, unit="CAMERA",
-                                    description="Focal length in mm, 35 mm equivalent")
     wm.tram_people = bpy.props.EnumProperty(name="People", default="ALL", items=[
         ("ALL", "All", "Reconstruct every tracked person"),
         ("MAIN", "Main", "Only the most prominent person (size x time in view)"),
