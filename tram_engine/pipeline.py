@@ -274,7 +274,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
     rows = body.frames - start
     R, C = camera.R.copy(), camera.t.copy()
     warnings = list(camera.warnings)
-    capture_fps = getattr(options, "capture_fps", None)
+    capture_fps = options.capture_fps
     fps = float(capture_fps or source.fps or 30.0)      # speeds and filters run on the real world's clock
     # A camera that only turns has no path to scale.
     scaled_by_people = not camera.scale_source.startswith("depth:") and not camera.static \

@@ -17,7 +17,7 @@ import numpy as np
 
 from .keyframe_map import pinhole_params
 
-PROFILE_FACTORS = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.4, 1.6)
+PROFILE_FACTORS = (0.6, 0.7, 0.8, 0.9, 1.1, 1.25, 1.4, 1.6)   # and 1, the map's own focal
 TOLERANCE = 0.05          # a focal whose map reprojects this much worse than the best is still consistent
 MAX_PROFILE_POINTS = 3000
 LOOSE_RATIO = 1.4         # a consistent range wider than this (high / low) leaves the focal to the prior

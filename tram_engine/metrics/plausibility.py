@@ -87,7 +87,7 @@ def _planted_feet(joints_world: np.ndarray, frames: np.ndarray, fps: float):
 
 WALK_CADENCE_SPM, RUN_CADENCE_SPM = 110.0, 170.0
 RUN_STEP_M = 0.9                 # steps this long are running ones (a fast walk's are 0.7-0.8 m)
-ANKLES = (7, 8)
+ANKLES = tuple(ankle for ankle, _ in FEET)
 STEP_SWING_M = 0.08              # the feet pass each other by this much along the body's facing for a step
 
 
