@@ -18,8 +18,6 @@ FILES=(
   "nanodet.bin 5d0e4f8c4eded666287330be03017d494787d35f523fd77ca23f59db984a4ad9"
   "centernet.json bfb942eaacc5becf738d536663bc4580a0ae9e560722306e6d4dd7fe4a09de05"
   "centernet.bin 1b635a15009071f506f9f2b3519b31c072c534888989f30d269ffd44734ef7ef"
-  "blazepose-full.json 543a8415032e47d9a57bbd7a17080cae62221acefbcd9007ad1b95e57f8c86eb"
-  "blazepose-full.bin 5dd67d57f4886a2ddfdad4496217e7ce012fb8d2e8f87d475a8cc0220d89086c"
 )
 
 all_present() {

@@ -55,6 +55,39 @@ def test_detector_finds_the_tennis_player(tmp_path, monkeypatch):
     assert (tmp_path / "tram").is_dir()          # the bundle went to the cache folder
 
 
+def test_the_roi_landmark_graph_poses_the_tennis_player_as_the_full_pass_does(tmp_path, monkeypatch):
+    """The wheel's landmark model alone, on the ROI the player's own keypoints give, against the Tasks
+    API's pass (detector, then the same model): the same landmarks to a few pixels, the same mask, and
+    no pose in an empty crop."""
+    pytest.importorskip("mediapipe")
+    from tram_engine.people.detect import COCO_IN_BLAZEPOSE, MultiPoseDetector
+    from tram_engine.people.finders import PersonBox, RoiPose, roi_from_keypoints
+    from tram_engine.people.landmark_graph import BlazePoseLandmarkGraph
+    from tram_engine.video import open_frames
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    video = open_frames(shared_data("videos_people", "gvhmr_tennis.mp4"))
+    detector = MultiPoseDetector((video.width, video.height), video.fps, max_poses=1, scan_every=0)
+    graph = BlazePoseLandmarkGraph()
+    try:
+        _, image = next(iter(video.frames(0, 1)))
+        rgb = detector.work_image(image)
+        (full,) = detector.detect(rgb)
+        coco = full.landmarks[list(COCO_IN_BLAZEPOSE)]
+        landmarks, world, mask, score = RoiPose(graph)(rgb, roi_from_keypoints(PersonBox(full.box, 1.0, coco)))
+        assert graph(np.zeros((256, 256, 3), np.uint8)).score < 0.5
+    finally:
+        detector.close()
+        graph.close()
+    height = full.box[3] - full.box[1]
+    seen = (full.landmarks[:, 2] > 0.5) & (landmarks[:, 2] > 0.5)
+    assert seen.sum() >= 25 and score > 0.9
+    assert np.median(np.linalg.norm(landmarks[seen, :2] - full.landmarks[seen, :2], axis=1)) < 0.03 * height
+    assert np.median(np.linalg.norm(world - full.world, axis=1)) < 0.05              # metres
+    ours, theirs = mask > 0.5, full.mask > 0.5
+    assert (ours & theirs).sum() / (ours | theirs).sum() > 0.9
+
+
 def test_duplicate_poses_of_one_body_are_merged_best_first():
     a = _pose(100, 100, 200, vis=0.9)
     a_again = Detection(a.landmarks + [3.0, -2.0, -0.2], a.world, None, "seeded")   # same body, a few px off

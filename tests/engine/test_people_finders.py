@@ -10,6 +10,7 @@ import torch
 
 from tram_engine.people.detect import COCO_IN_BLAZEPOSE, Detection, close_to, found_already
 from tram_engine.people.finders import NanoDetFinder, PersonBox, RoiPose, nms, roi_from_keypoints
+from tram_engine.people.landmark_graph import LandmarkOutput
 from tram_engine.people.lite import choose_finder
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -46,23 +47,21 @@ def test_roi_is_centred_on_the_hips_and_follows_the_lean():
 
 
 class FakeLandmarkModel:
-    """Stands in for the GraphModel: landmarks at fixed ROI pixels, world points along the ROI's x axis."""
+    """Stands in for the landmark graph: landmarks at fixed ROI pixels, world points along the ROI's x axis."""
 
     def __init__(self, score=0.9):
         self.score = score
         self.seen = None
 
-    def __call__(self, x, outputs):
-        self.seen = x
-        ld = torch.zeros(39, 5)
-        ld[:, :2] = torch.tensor([128.0, 128.0])     # every landmark at the ROI's centre ...
-        ld[0, :2] = torch.tensor([128.0, 0.0])       # ... but the first at its top edge
+    def __call__(self, crop):
+        self.seen = crop
+        ld = np.zeros((39, 5))
+        ld[:, :2] = 128.0                             # every landmark at the ROI's centre ...
+        ld[0, :2] = [128.0, 0.0]                      # ... but the first at its top edge
         ld[:, 3] = 10.0                               # visibility logit: sigmoid ~ 1
-        world = torch.zeros(39, 3)
+        world = np.zeros((39, 3))
         world[:, 0] = 1.0
-        seg = torch.full((1, 256, 256, 1), 10.0)
-        return {"Identity_2:0": ld.reshape(1, 195), "Identity_4:0": world.reshape(1, 117),
-                "Identity_1:0": seg, "Identity_3:0": torch.tensor([[self.score]])}
+        return LandmarkOutput(ld, world, np.ones((256, 256), np.float32), self.score)
 
 
 def test_roi_pose_maps_landmarks_world_and_mask_back_to_the_image():
@@ -70,7 +69,7 @@ def test_roi_pose_maps_landmarks_world_and_mask_back_to_the_image():
     rgb = np.full((300, 400, 3), 255, np.uint8)
     centre, side, rotation = np.array([200.0, 150.0]), 100.0, np.pi / 2     # a body lying, head to the right
     landmarks, world, mask, score = RoiPose(model)(rgb, (centre, side, rotation))
-    assert model.seen.shape == (1, 256, 256, 3) and float(model.seen.max()) == pytest.approx(1.0)   # RGB / 255
+    assert model.seen.shape == (256, 256, 3) and model.seen.dtype == np.uint8 and model.seen.max() == 255
     np.testing.assert_allclose(landmarks[1, :2], centre, atol=1e-6)
     # the ROI's top edge is half a side from the centre along the body's "up", here +x in the image
     np.testing.assert_allclose(landmarks[0, :2], centre + [50.0, 0.0], atol=1e-6)
@@ -178,9 +177,16 @@ def test_the_finder_runs_a_frame_ahead_on_one_torch_thread_and_each_frame_keeps_
         seen.append((k, threading.get_ident(), torch.get_num_threads()))
         return [coco_person(hips=(100.0 + 10 * k, 120.0), torso=30)]
 
-    def roi_pose(rgb, roi):
-        return _detection_of(coco_person(hips=tuple(roi[0]), torso=30)).landmarks, np.zeros((33, 3)), None, 0.9
+    class FakeRoiPose:
+        closed = False
 
+        def __call__(self, rgb, roi):
+            return _detection_of(coco_person(hips=tuple(roi[0]), torso=30)).landmarks, np.zeros((33, 3)), None, 0.9
+
+        def close(self):
+            self.closed = True
+
+    roi_pose = FakeRoiPose()
     monkeypatch.setattr(lite, "choose_finder", lambda *a, **k: (finder, roi_pose, "movenet", None))
     frames = [np.full((240, 320, 3), 10 * k, np.uint8) for k in range(12)]
     torch.set_num_threads(2)
@@ -189,7 +195,7 @@ def test_the_finder_runs_a_frame_ahead_on_one_torch_thread_and_each_frame_keeps_
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(1)
-    assert [k for k, _, _ in seen] == list(range(12))
+    assert [k for k, _, _ in seen] == list(range(12)) and roi_pose.closed
     assert {thread for _, thread, _ in seen} != {threading.get_ident()}
     assert {threads for _, _, threads in seen} == {1}
     (track,) = people.tracks

@@ -71,11 +71,6 @@ MODEL_FILES += tuple(
          "610265158/mobilenetv3_centernet"),
         ("centernet", "bin", "1b635a15009071f506f9f2b3519b31c072c534888989f30d269ffd44734ef7ef",
          "610265158/mobilenetv3_centernet"),
-        # BlazePose GHUM full's landmark model, run on the ROI a finder's keypoints give
-        ("blazepose-full", "json", "543a8415032e47d9a57bbd7a17080cae62221acefbcd9007ad1b95e57f8c86eb",
-         "Google MediaPipe BlazePose GHUM full, Apache-2.0"),
-        ("blazepose-full", "bin", "5dd67d57f4886a2ddfdad4496217e7ce012fb8d2e8f87d475a8cc0220d89086c",
-         "Google MediaPipe BlazePose GHUM full, Apache-2.0"),
     )
 )
 

@@ -21,8 +21,7 @@ import torch
 from ..models.registry import NPM_HUMAN_MODELS, default_models_dir
 
 FINDERS = ("movenet", "nanodet", "centernet")
-_FILES = {"movenet": "movenet-multipose", "nanodet": "nanodet", "centernet": "centernet",
-          "blazepose-full": "blazepose-full"}
+_FILES = {"movenet": "movenet-multipose", "nanodet": "nanodet", "centernet": "centernet"}
 
 
 @dataclass
@@ -172,12 +171,13 @@ def roi_from_keypoints(person: PersonBox, min_score: float = 0.2) -> tuple[np.nd
 
 
 class RoiPose:
-    """BlazePose's landmark model (npm blazepose-full, GHUM full) on a rotated square ROI: 33 landmarks
-    and world landmarks, and the person's mask, without BlazePose's face-led detector."""
+    """BlazePose's landmark model (GHUM full, tram_engine.people.landmark_graph) on a rotated square
+    ROI: 33 landmarks and world landmarks, and the person's mask, without BlazePose's face-led detector."""
 
     SIZE = 256
 
     def __init__(self, model, min_pose_score: float = 0.5):
+        """model: a callable (256,256,3) uint8 RGB crop -> LandmarkOutput."""
         self.model, self.min_pose_score = model, min_pose_score
 
     def _roi_to_image(self, centre, side, rotation) -> np.ndarray:
@@ -194,17 +194,18 @@ class RoiPose:
         to_image = self._roi_to_image(*roi)
         crop = cv2.warpAffine(rgb, to_image, (self.SIZE, self.SIZE), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_CONSTANT)
-        x = torch.from_numpy(crop.astype(np.float32) / 255.0)[None]
-        out = self.model(x, outputs=["Identity_2:0", "Identity_4:0", "Identity_1:0", "Identity_3:0"])
-        score = float(out["Identity_3:0"].reshape(-1)[0])
-        if score < self.min_pose_score:
+        out = self.model(crop)
+        if out.score < self.min_pose_score:
             return None
-        ld = out["Identity_2:0"].reshape(39, 5)[:33].double().numpy()
+        ld = out.landmarks[:33]
         uv = ld[:, :2] @ to_image[:, :2].T + to_image[:, 2]
         visibility = 1.0 / (1.0 + np.exp(-ld[:, 3]))
-        world = out["Identity_4:0"].reshape(39, 3)[:33].double().numpy()
+        world = out.world[:33].copy()
         c, s = np.cos(roi[2]), np.sin(roi[2])
         world[:, :2] = world[:, :2] @ np.array([[c, -s], [s, c]]).T     # into the camera's axes, as mediapipe does
-        seg = torch.sigmoid(out["Identity_1:0"][0, :, :, 0]).numpy()
-        mask = cv2.warpAffine(seg, to_image, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        return np.column_stack([uv, visibility]), world, mask, score
+        mask = cv2.warpAffine(out.segmentation, to_image, (W, H), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT)
+        return np.column_stack([uv, visibility]), world, mask, out.score
+
+    def close(self) -> None:
+        self.model.close()
