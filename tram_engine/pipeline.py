@@ -266,12 +266,10 @@ def _say_what_is_implausible(result: Result, keypoints: dict) -> None:
 
 def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, source, video: Path, frame_range,
                   options) -> Result:
-    """Every body in one world. bodies: most prominent first; the metric scale comes from the first
-    (the main person: most frames and largest, so the best-measured feet), the floor from all."""
+    """Every body in one world. bodies: most prominent first; the metric scale and the floor come from
+    all, the scale's plausibility is judged on the first (the main person: most frames and largest)."""
     start, end = frame_range
     bodies = [bodies] if isinstance(bodies, BodyTrack) else list(bodies)
-    body = bodies[0]
-    rows = body.frames - start
     R, C = camera.R.copy(), camera.t.copy()
     warnings = list(camera.warnings)
     capture_fps = options.capture_fps
@@ -287,7 +285,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
                           if k in camera.stats}}, []
         if not scaled_by_people:
             return C, {"source": "none"}, []
-        scale, diag, cue_warnings = _people_scale(R[rows], C[rows], body, fps, floor_known, options.height)
+        scale, diag, cue_warnings = _people_scale(R, C, bodies, start, fps, floor_known, options.height)
         if scale is None:
             return C, {"source": "none", **diag}, cue_warnings + [
                 "the metric scale could not be found from the person: the camera path is up to scale"]
@@ -322,7 +320,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         people=people, take=video.stem, engine_version=__version__,
         backends={"video": "opencv", "people": f"lite:{PEOPLE_BACKEND}",
                   "camera": camera.stats.get("backend", "lite:colmap"),
-                  "scale": _scale_backend(scale_info["source"]), "body": body.backend, "world": "lite"},
+                  "scale": _scale_backend(scale_info["source"]), "body": bodies[0].backend, "world": "lite"},
         settings={k: v for k, v in asdict(options).items() if v is not None},
         warnings=warnings,
         extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info),
@@ -385,14 +383,17 @@ def _choose_gravity(camera: CameraEstimate, people, feet_seen, R, C, fps: float)
     return chosen, info
 
 
-def _people_scale(cam_R, cam_C, body: BodyTrack, fps: float, floor_known: bool, height: float | None):
-    """The scale from the main person's cues (floor contact, planted feet), each checked for the
-    motion it implies: a person faster than a sprinter or a camera faster than a car rejects it.
+def _people_scale(R, C, bodies: list[BodyTrack], start: int, fps: float, floor_known: bool, height: float | None):
+    """The scale from every person's cues (floor contact, planted feet), pooled; each cue is checked
+    for the motion it implies for the main person (bodies[0]): a person faster than a sprinter or a
+    camera faster than a car rejects it. R, C: the camera of every frame from `start`.
     Returns (scale or None, diagnostics for the result's extra, warnings)."""
     from .metrics.plausibility import windowed_speed
 
-    joints_cam = body.joints_cam()
-    _, diag = scale_from_people(cam_R, cam_C, joints_cam, floor_known)
+    views = [(R[b.frames - start], C[b.frames - start], b.joints_cam()) for b in bodies]
+    _, diag = scale_from_people(views, floor_known)
+    cam_R, cam_C, joints_cam = views[0]
+    body = bodies[0]
     cues = {name: diag[key] for name, key in (("floor", "floor_scale"), ("planted_feet", "sliding_scale"))
             if diag.get(key)}
     frames = np.arange(len(cam_C))

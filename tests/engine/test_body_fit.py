@@ -92,8 +92,30 @@ def test_scale_from_feet_on_the_floor():
     cam_R = np.tile(np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), (n, 1, 1))
     joints_cam = np.einsum("mji,mkj->mki", cam_R, world - cam_C[:, None])
     true_scale = 2.5
-    est, diag = scale_from_people(cam_R, cam_C / true_scale, joints_cam, floor_known=True)
+    est, diag = scale_from_people([(cam_R, cam_C / true_scale, joints_cam)], floor_known=True)
     assert est.source == "people:floor" and est.scale == pytest.approx(true_scale, rel=1e-6)
+
+
+def test_the_sliding_scale_pools_every_persons_planted_feet():
+    """Three people standing still while the camera walks past; the third's feet are misread (they
+    drift against the camera's path as fast as it moves). Alone it gives a wrong scale; pooled with
+    the others, the right one."""
+    n = 30
+    cam_C = np.stack([np.linspace(0, 2, n), np.full(n, -3.0), np.full(n, 1.5)], 1)
+    cam_R = np.tile(np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), (n, 1, 1))
+    true_scale = 2.5
+
+    def view(offset, drift=0.0):
+        world = np.repeat(_walker()[:1], n, axis=0) + offset
+        world = world + drift * (cam_C - cam_C[0])[:, None]
+        return cam_R, cam_C / true_scale, np.einsum("mji,mkj->mki", cam_R, world - cam_C[:, None])
+
+    people = [view([0.0, 0.0, 0.0]), view([1.0, 1.0, 0.0]), view([-1.0, 2.0, 0.0], drift=-1.0)]
+    alone, _ = scale_from_people(people[2:], floor_known=False)
+    pooled, diag = scale_from_people(people, floor_known=False)
+    assert alone.scale == pytest.approx(2 * true_scale, rel=1e-6)
+    assert pooled.source == "people:foot-sliding" and pooled.scale == pytest.approx(true_scale, rel=1e-6)
+    assert diag["people_pooled"] == 3
 
 
 def test_floor_tilt_from_feet(rng):

@@ -65,10 +65,10 @@ def test_a_scale_cue_that_implies_impossible_motion_is_rejected():
     body = _walker(1, range(F), 0.0, 1.5, 0.0, rest)
     cam_R = np.tile(LEVEL, (F, 1, 1))
     cam_C = np.stack([np.arange(F, dtype=float), np.zeros(F), np.full(F, 0.01)], 1)
-    scale, diag, warnings = _people_scale(cam_R, cam_C, body, 30.0, floor_known=True, height=None)
+    scale, diag, warnings = _people_scale(cam_R, cam_C, [body], 0, 30.0, floor_known=True, height=None)
     assert diag["rejected_cues"] == ["floor"] and diag["cues"]["floor"] > 100
     assert any(w.startswith("the floor scale") and "is rejected" in w for w in warnings)
     assert any("assumes an adult's height" in w for w in warnings)
     assert scale is not None and ("planted_feet" in diag["cues"] or "every scale cue" in " ".join(warnings))
-    _, _, given = _people_scale(cam_R, cam_C, body, 30.0, floor_known=True, height=1.75)
+    _, _, given = _people_scale(cam_R, cam_C, [body], 0, 30.0, floor_known=True, height=1.75)
     assert not any("adult's height" in w for w in given)
