@@ -118,11 +118,12 @@ def resolve_detector(detector: str = "auto", models_dir=None) -> tuple[str, str 
 
 
 def choose_finder(detector: str = "auto", models_dir=None):
-    """(finder or None, RoiPose or None, the detector that runs, a warning or None)."""
+    """(finder or None, RoiPose, the detector that runs, a warning or None). The ROI landmark model
+    ships in the mediapipe wheel, so BlazePose alone still follows a tracked person by their last
+    keypoints (through a turn, where its face-led detector loses them)."""
     name, warning = resolve_detector(detector, models_dir)
-    if name == "blazepose":
-        return None, None, name, warning
-    return make_finder(name, models_dir), RoiPose(BlazePoseLandmarkGraph()), name, warning
+    finder = None if name == "blazepose" else make_finder(name, models_dir)
+    return finder, RoiPose(BlazePoseLandmarkGraph()), name, warning
 
 
 def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0, reporter=None, total: int = 0,
