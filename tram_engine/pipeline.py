@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .body.lite import FIT_VERSION as LITE_FIT_VERSION
 from .body.lite import BodyTrack, fit_body, smpl_keypoints
 from .camera.base import CameraEstimate
 from .camera.gravity import rotation_between
@@ -214,7 +215,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         _save_camera(camera, folder / "camera.npz")
         camera_stage.finish(folder / "camera.npz")
 
-    body_key = (options.height,) if body_backend == "lite" else (
+    body_key = (LITE_FIT_VERSION, options.height) if body_backend == "lite" else (
         "vimo", _file_fingerprint(paper_files["vimo"]), str(paper_files.get("smpl")), options.precision)
     track_ids = [t.track_id for t in tracks]
     camera_made = (camera_stage.dir.name, camera_stage.digest)

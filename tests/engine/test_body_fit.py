@@ -5,9 +5,9 @@ import pytest
 
 from conftest import shared_data
 from helpers.synthetic import random_rotations
-from tram_engine.body.lite import root_translation, smooth_rotations
+from tram_engine.body.lite import bridge_rotations, root_translation, smooth_rotations, turned_round
 from tram_engine.body.skeleton_fit import fit_skeleton, stature
-from tram_engine.geometry import rx
+from tram_engine.geometry import rx, rz
 from tram_engine.skeleton import forward_kinematics, template_rest_joints
 from tram_engine.world.contacts import floor_from_feet, foot_contacts, smooth_root_and_plant, sole_heights
 from tram_engine.world.people_scale import scale_from_people
@@ -72,6 +72,27 @@ def test_rotation_smoothing_keeps_constant_and_damps_noise(rng):
     smoothed = smooth_rotations(noisy, frames, 1.5)
     err = lambda A: np.linalg.norm(A - base, axis=(-1, -2)).mean()  # noqa: E731
     assert err(smoothed) < err(noisy)
+
+
+def _angles_deg(A, B):
+    return np.degrees(np.arccos(np.clip((np.trace(np.einsum("nji,njk->nik", A, B), axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+
+def test_a_body_turned_round_for_two_frames_is_bridged_and_a_fast_turn_is_left():
+    """A walker turning 5 degrees a frame whom the pose model shows facing the other way at frames
+    20-21; a spinning dancer at 30 degrees a frame (900 a second at 30 fps) is a real turn."""
+    frames = np.arange(40)
+    walker = np.stack([rz(np.radians(5.0 * k)) for k in frames])
+    seen = walker.copy()
+    seen[20:22] = np.einsum("ij,njk->nik", rz(np.pi), walker[20:22])
+    bad = turned_round(seen, frames)
+    assert np.flatnonzero(bad).tolist() == [20, 21]
+    bridged = bridge_rotations(np.repeat(seen[:, None], 3, axis=1), frames, bad)[:, 0]
+    assert _angles_deg(bridged, walker).max() < 0.01          # the blend of frames 19 and 22 is the turn between
+    spinner = np.stack([rz(np.radians(30.0 * k)) for k in frames])
+    assert not turned_round(spinner, frames).any()
+    # a flip at the edge of a run, its run two frames long: nothing to judge it by
+    assert not turned_round(seen[19:21], frames[19:21]).any()
 
 
 def _walker(n=60, scale=1.0, height=1.5):

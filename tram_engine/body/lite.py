@@ -22,8 +22,14 @@ DIRECT = {1: 23, 2: 24, 4: 25, 5: 26, 7: 27, 8: 28, 10: 31, 11: 32, 16: 11, 17: 
 SPINE_FRACTIONS = {3: 0.21, 6: 0.48, 9: 0.58}
 PELVIS_ABOVE_HIPS = 0.09      # metres along the trunk, SMPL's pelvis joint over the hip joints
 NECK_ABOVE_SHOULDERS = 0.06
+FIT_VERSION = 2               # in the body stage's cache key; 2: frames turned round left out
 ROTATION_SIGMA = 1.0          # frames
 TRANSLATION_SIGMA = 2.0
+# BlazePose sometimes turns a body round for a frame or two (its front/back ambiguity): a pelvis
+# this far (median) from its neighbours within FLIP_WINDOW frames is that, not a turn. The walker
+# seen from behind flips by 154-175 degrees; a paraglider's erratic pelvis (56-128) is not bridged.
+FLIP_DEG = 135.0
+FLIP_WINDOW = 3
 
 
 @dataclass
@@ -114,15 +120,60 @@ def smooth_positions(x: np.ndarray, frames: np.ndarray, sigma: float) -> np.ndar
     return out
 
 
+def turned_round(root_rotations: np.ndarray, frames: np.ndarray, max_deg: float = FLIP_DEG,
+                 window: int = FLIP_WINDOW) -> np.ndarray:
+    """(M,) bool: frames whose root orientation is, in the median, more than max_deg from the
+    frames within `window` of it (in its run of consecutive frames, at least two of them)."""
+    R = np.asarray(root_rotations, dtype=np.float64)
+    out = np.zeros(len(R), bool)
+    for run in frame_runs(np.asarray(frames)):
+        seg = R[run]
+        n = len(seg)
+        for i in range(n):
+            near = [k for k in range(max(0, i - window), min(n, i + window + 1)) if k != i]
+            if len(near) < 2:
+                continue
+            cos = (np.trace(np.einsum("ji,kjl->kil", seg[i], seg[near]), axis1=1, axis2=2) - 1) / 2
+            out[run.start + i] = np.median(np.degrees(np.arccos(np.clip(cos, -1, 1)))) > max_deg
+    return out
+
+
+def bridge_rotations(R: np.ndarray, frames: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    """(M,J,3,3) with the `bad` frames' rotations interpolated (normalised quaternion blend, per
+    joint) between the nearest good frames of their run, or copied from the one good side."""
+    if not bad.any():
+        return R
+    q = matrix_to_quat(R)
+    out = q.copy()
+    for run in frame_runs(np.asarray(frames)):
+        idx = np.arange(run.start, run.stop)
+        good = idx[~bad[run]]
+        if not len(good):
+            continue
+        for i in idx[bad[run]]:
+            before, after = good[good < i], good[good > i]
+            a = before[-1] if len(before) else after[0]
+            b = after[0] if len(after) else a
+            w = 0.0 if a == b else (i - a) / (b - a)
+            qa, qb = q[a], q[b] * np.sign(np.sum(q[a] * q[b], axis=-1, keepdims=True) + 1e-12)
+            blend = (1 - w) * qa + w * qb
+            out[i] = blend / np.linalg.norm(blend, axis=-1, keepdims=True)
+    return quat_to_matrix(out)
+
+
 def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
-    """A PeopleTrack -> the SMPL skeleton per detected frame in the camera frame."""
+    """A PeopleTrack -> the SMPL skeleton per detected frame in the camera frame. Where the pose
+    model turned the body round for a frame or two, the rotations are bridged from the frames
+    around (the smoothing would spread the turn to its neighbours: on the paraglider one such frame
+    moved the body 1.2 m)."""
     det = np.flatnonzero(people.detected)
     if len(det) == 0:
         raise ValueError("no person was found in any frame")
-    frames = people.start + det
     world = people.world_landmarks[det]
     targets, cues = landmark_targets(world)
     rest, R, _ = fit_skeleton(targets, cues, height_m=height_m)
+    frames = people.start + det
+    R = bridge_rotations(R, frames, turned_round(R[:, 0], frames))
     R = smooth_rotations(R, frames, ROTATION_SIGMA)
     posed, _ = forward_kinematics(rest, R)
     joints = list(DIRECT)
