@@ -174,7 +174,9 @@ def test_a_capture_rate_puts_speeds_on_the_real_clock_and_keeps_the_video_timing
     video, out, _ = tennis_run
     cache = tmp_path / "cache"
     shutil.copytree(out.parent / "tennis.tram-cache", cache)
-    plain = load_result(out.with_suffix(".npz"))
+    # The run to compare with, from the same caches and settings (an earlier test rewrote tennis.npz
+    # with another --height, which changes the body's size and so its speed).
+    plain = reconstruct(video, tmp_path / "plain.npz", ReconstructOptions(cache_dir=str(cache)))
     slow = reconstruct(video, tmp_path / "slow.npz", ReconstructOptions(cache_dir=str(cache),
                                                                           capture_fps=2 * plain.source.fps))
     assert slow.source.fps == plain.source.fps and slow.source.capture_fps == 2 * plain.source.fps

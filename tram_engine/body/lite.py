@@ -14,6 +14,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from ..geometry import matrix_to_quat, quat_to_matrix
 from ..skeleton import forward_kinematics, frame_runs
+from .legs import swap_legs, untangled_legs
 from .skeleton_fit import fit_skeleton
 
 # BlazePose landmark index for the SMPL joints it observes directly.
@@ -22,7 +23,7 @@ DIRECT = {1: 23, 2: 24, 4: 25, 5: 26, 7: 27, 8: 28, 10: 31, 11: 32, 16: 11, 17: 
 SPINE_FRACTIONS = {3: 0.21, 6: 0.48, 9: 0.58}
 PELVIS_ABOVE_HIPS = 0.09      # metres along the trunk, SMPL's pelvis joint over the hip joints
 NECK_ABOVE_SHOULDERS = 0.06
-FIT_VERSION = 2               # in the body stage's cache key; 2: frames turned round left out
+FIT_VERSION = 3               # in the body stage's cache key; 2: turned-round frames bridged; 3: legs untangled
 ROTATION_SIGMA = 1.0          # frames
 TRANSLATION_SIGMA = 2.0
 # BlazePose sometimes turns a body round for a frame or two (its front/back ambiguity): a pelvis
@@ -161,6 +162,15 @@ def bridge_rotations(R: np.ndarray, frames: np.ndarray, bad: np.ndarray) -> np.n
     return quat_to_matrix(out)
 
 
+def labelled_landmarks(track) -> tuple[np.ndarray, np.ndarray]:
+    """A PeopleTrack's landmarks and world landmarks on its detected frames, with the legs the pose
+    model swapped put back (tram_engine.body.legs)."""
+    det = np.flatnonzero(track.detected)
+    landmarks = track.landmarks[det]
+    swapped = untangled_legs(landmarks, track.start + det)
+    return swap_legs(landmarks, swapped), swap_legs(track.world_landmarks[det], swapped)
+
+
 def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
     """A PeopleTrack -> the SMPL skeleton per detected frame in the camera frame. Where the pose
     model turned the body round for a frame or two, the rotations are bridged from the frames
@@ -169,7 +179,7 @@ def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
     det = np.flatnonzero(people.detected)
     if len(det) == 0:
         raise ValueError("no person was found in any frame")
-    world = people.world_landmarks[det]
+    landmarks, world = labelled_landmarks(people)
     targets, cues = landmark_targets(world)
     rest, R, _ = fit_skeleton(targets, cues, height_m=height_m)
     frames = people.start + det
@@ -177,8 +187,8 @@ def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
     R = smooth_rotations(R, frames, ROTATION_SIGMA)
     posed, _ = forward_kinematics(rest, R)
     joints = list(DIRECT)
-    uv = people.landmarks[det][:, [DIRECT[j] for j in joints], :2]
-    vis = people.landmarks[det][:, [DIRECT[j] for j in joints], 2]
+    uv = landmarks[:, [DIRECT[j] for j in joints], :2]
+    vis = landmarks[:, [DIRECT[j] for j in joints], 2]
     t = root_translation(posed[:, joints], uv, vis, intrinsics)
     t = smooth_positions(t, frames, TRANSLATION_SIGMA)
     confidence = np.clip(vis.mean(axis=1), 0, 1)
@@ -192,6 +202,6 @@ def smpl_keypoints(track):
 
     det = np.flatnonzero(track.detected)
     joints = tuple(DIRECT)
-    lm = track.landmarks[det][:, [DIRECT[j] for j in joints]]
+    lm = labelled_landmarks(track)[0][:, [DIRECT[j] for j in joints]]
     return Keypoints2D(track.start + det, lm[..., :2], lm[..., 2], joints)
 
