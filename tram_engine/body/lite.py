@@ -172,10 +172,10 @@ def labelled_landmarks(track) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
-    """A PeopleTrack -> the SMPL skeleton per detected frame in the camera frame. Where the pose
-    model turned the body round for a frame or two, the rotations are bridged from the frames
-    around (the smoothing would spread the turn to its neighbours: on the paraglider one such frame
-    moved the body 1.2 m)."""
+    """A PeopleTrack -> the SMPL skeleton per detected frame in the camera frame. Legs the pose model
+    swapped are put back first; where it turned the body round for a frame or two, the rotations are
+    bridged from the frames around (the smoothing would spread the turn to its neighbours: on the
+    paraglider one such frame moved the body 1.2 m)."""
     det = np.flatnonzero(people.detected)
     if len(det) == 0:
         raise ValueError("no person was found in any frame")
