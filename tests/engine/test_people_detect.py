@@ -88,6 +88,15 @@ def test_the_roi_landmark_graph_poses_the_tennis_player_as_the_full_pass_does(tm
     assert (ours & theirs).sum() / (ours | theirs).sum() > 0.9
 
 
+def test_a_mediapipe_that_cannot_build_the_landmark_graph_says_which_version_is_needed(monkeypatch):
+    pytest.importorskip("mediapipe")
+    import tram_engine.people.landmark_graph as landmark_graph
+
+    monkeypatch.setattr(landmark_graph, "_graph_config", lambda path: 'node { calculator: "NotInThisWheel" }')
+    with pytest.raises(RuntimeError, match=r"NotInThisWheel.*needs mediapipe 0\.10\.21"):
+        landmark_graph.BlazePoseLandmarkGraph()
+
+
 def test_duplicate_poses_of_one_body_are_merged_best_first():
     a = _pose(100, 100, 200, vis=0.9)
     a_again = Detection(a.landmarks + [3.0, -2.0, -0.2], a.world, None, "seeded")   # same body, a few px off

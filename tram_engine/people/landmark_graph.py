@@ -72,7 +72,12 @@ class BlazePoseLandmarkGraph:
 
         self._mp, self._create, self._floats = mp, packet_creator, packet_getter.get_float_list
         _, model = wheel_models()
-        self._graph = calculator_graph.CalculatorGraph(graph_config=_graph_config(str(model)))
+        try:
+            self._graph = calculator_graph.CalculatorGraph(graph_config=_graph_config(str(model)))
+        except (RuntimeError, ValueError) as exc:
+            raise RuntimeError(f"mediapipe {getattr(mp, '__version__', '?')} cannot build BlazePose's landmark "
+                               f"graph ({exc}); the lite people backend needs mediapipe 0.10.21 "
+                               "(scripts/setup.sh installs it)") from exc
         self._got: dict[int, np.ndarray] = {}
         for k in READ:
             self._graph.observe_output_stream(f"floats_{k}", self._receiver(k))
