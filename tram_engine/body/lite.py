@@ -162,13 +162,13 @@ def bridge_rotations(R: np.ndarray, frames: np.ndarray, bad: np.ndarray) -> np.n
     return quat_to_matrix(out)
 
 
-def labelled_landmarks(track) -> tuple[np.ndarray, np.ndarray]:
-    """A PeopleTrack's landmarks and world landmarks on its detected frames, with the legs the pose
-    model swapped put back (tram_engine.body.legs)."""
+def labelled_landmarks(track) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A PeopleTrack's detected frames, and its landmarks and world landmarks on them with the legs
+    the pose model swapped put back (tram_engine.body.legs)."""
     det = np.flatnonzero(track.detected)
-    landmarks = track.landmarks[det]
-    swapped = untangled_legs(landmarks, track.start + det)
-    return swap_legs(landmarks, swapped), swap_legs(track.world_landmarks[det], swapped)
+    frames, landmarks = track.start + det, track.landmarks[det]
+    swapped = untangled_legs(landmarks, frames)
+    return frames, swap_legs(landmarks, swapped), swap_legs(track.world_landmarks[det], swapped)
 
 
 def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
@@ -176,13 +176,11 @@ def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
     swapped are put back first; where it turned the body round for a frame or two, the rotations are
     bridged from the frames around (the smoothing would spread the turn to its neighbours: on the
     paraglider one such frame moved the body 1.2 m)."""
-    det = np.flatnonzero(people.detected)
-    if len(det) == 0:
+    if not people.detected.any():
         raise ValueError("no person was found in any frame")
-    landmarks, world = labelled_landmarks(people)
+    frames, landmarks, world = labelled_landmarks(people)
     targets, cues = landmark_targets(world)
     rest, R, _ = fit_skeleton(targets, cues, height_m=height_m)
-    frames = people.start + det
     R = bridge_rotations(R, frames, turned_round(R[:, 0], frames))
     R = smooth_rotations(R, frames, ROTATION_SIGMA)
     posed, _ = forward_kinematics(rest, R)
@@ -200,8 +198,8 @@ def smpl_keypoints(track):
     reprojection (tram_engine.metrics.plausibility.Keypoints2D)."""
     from ..metrics.plausibility import Keypoints2D
 
-    det = np.flatnonzero(track.detected)
     joints = tuple(DIRECT)
-    lm = labelled_landmarks(track)[0][:, [DIRECT[j] for j in joints]]
-    return Keypoints2D(track.start + det, lm[..., :2], lm[..., 2], joints)
+    frames, landmarks, _ = labelled_landmarks(track)
+    lm = landmarks[:, [DIRECT[j] for j in joints]]
+    return Keypoints2D(frames, lm[..., :2], lm[..., 2], joints)
 
