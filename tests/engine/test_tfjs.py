@@ -74,7 +74,8 @@ def test_same_padding_is_tfs(size, k, s, d, expected):
 
 @pytest.mark.parametrize("padding,k,stride,dilation,depthwise", [
     ("SAME", 2, 2, 1, False), ("SAME", 4, 2, 1, False), ("SAME", 3, 2, 1, True), ("SAME", 3, 1, 2, False),
-    ("VALID", 3, 2, 1, False), ("SAME", 2, 1, 1, True), ("EXPLICIT", 3, 1, 1, False)])
+    ("VALID", 3, 2, 1, False), ("SAME", 2, 1, 1, True), ("EXPLICIT", 3, 1, 1, False),
+    ("SAME", 1, 1, 1, False), ("VALID", 1, 1, 1, False), ("EXPLICIT", 1, 1, 1, False), ("SAME", 1, 2, 1, False)])
 def test_conv2d_matches_direct_convolution(padding, k, stride, dilation, depthwise, rng):
     x = rng.standard_normal((1, 7, 6, 3)).astype(np.float32)
     w = rng.standard_normal((k, k, 3, 2 if depthwise else 4)).astype(np.float32)

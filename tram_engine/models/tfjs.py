@@ -160,7 +160,15 @@ def conv2d(x: torch.Tensor, w: torch.Tensor, node: dict, depthwise: bool = False
     """x NHWC, w HWIO (depthwise: H, W, in, multiplier) -> NHWC, plus bias (C,) if given."""
     stride, dilation = _hw(node, "strides"), _hw(node, "dilations")
     kh, kw = w.shape[0], w.shape[1]
-    xc, pad = _as_nchw(x, _padding(x, node, (kh, kw), stride, dilation))
+    pads = _padding(x, node, (kh, kw), stride, dilation)
+    if (kh, kw, stride, pads) == (1, 1, (1, 1), (0, 0, 0, 0)) and not depthwise:
+        # a pointwise convolution is one matrix product over NHWC pixels; torch's CPU path for a
+        # channels-last 1x1 (im2col) costs about twice as much
+        pixels = x.reshape(-1, x.shape[-1])
+        weight = w.reshape(w.shape[2], w.shape[3])
+        y = torch.mm(pixels, weight) if bias is None else torch.addmm(bias, pixels, weight)
+        return y.reshape(*x.shape[:-1], -1)
+    xc, pad = _as_nchw(x, pads)
     weight, groups = _torch_weight(w, depthwise)
     y = F.conv2d(xc, weight, bias, stride=stride, padding=pad, dilation=dilation, groups=groups)
     return y.permute(0, 2, 3, 1)
