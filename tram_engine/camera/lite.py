@@ -130,10 +130,10 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         else:
             rec, mapper, maps, reference = map_keyframes(kmap, K_small, refine_focal=search, mapper=options.mapper,
                                                          seed=options.seed)
-            refined = pinhole_params(next(iter(rec.cameras.values())))[0] if rec is not None else K_small[0]
-            if search and abs(refined / K_small[0] - 1) > MAX_FINAL_FOCAL_CHANGE:
-                # Refining on every keyframe ran away from the search's focal (a few keyframes, little
-                # parallax): hold the search's value instead.
+            refined = pinhole_params(next(iter(rec.cameras.values())))[0] if rec is not None else None
+            if search and (refined is None or abs(refined / K_small[0] - 1) > MAX_FINAL_FOCAL_CHANGE):
+                # Refining on every keyframe failed, or ran away from the search's focal (a few
+                # keyframes, little parallax): hold the search's value instead.
                 rec, mapper, more, reference = map_keyframes(kmap, K_small, mapper=options.mapper, seed=options.seed)
                 maps += more
         if search and rec is not None:
