@@ -39,6 +39,7 @@ from .video import open_frames
 from .world import compose_person, floor_height_from_feet, shift_result_vertically
 from .world.contacts import floor_from_feet, smooth_root_and_plant
 from .world.floor import choose_up, feet_in_view, floor_of_planted_feet
+from .world.stance import planted_feet
 from .world.upright import angle_deg, people_up
 from .world.people_scale import scale_from_people
 
@@ -243,11 +244,12 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         reporter.progress("body", len(tracks), len(tracks), "done")
 
     reporter.progress("world", 0, 1, "composing")
-    result = compose_world(camera, bodies, source, video, (start, end), options)
+    # TRAM's people stage gives boxes and masks, no 2D keypoints to judge a reprojection or stance by.
+    keypoints = {t.track_id: smpl_keypoints(t) for t in tracks if t.landmarks[..., 2].any()}
+    result = compose_world(camera, bodies, source, video, (start, end), options, keypoints)
     result.warnings += precision_warnings + selection_warnings
     result.extra["people"] = {"tracked": len(people.tracks), "reconstructed": track_ids, **people.stats}
-    # TRAM's people stage gives boxes and masks, no 2D keypoints to judge a reprojection by.
-    _say_what_is_implausible(result, {t.track_id: smpl_keypoints(t) for t in tracks if t.landmarks[..., 2].any()})
+    _say_what_is_implausible(result, keypoints)
     save_result(result, result_path)
     reporter.progress("world", 1, 1, "done")
     return result
@@ -266,9 +268,10 @@ def _say_what_is_implausible(result: Result, keypoints: dict) -> None:
 
 
 def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, source, video: Path, frame_range,
-                  options) -> Result:
+                  options, keypoints: dict | None = None) -> Result:
     """Every body in one world. bodies: most prominent first; the metric scale and the floor come from
-    all, the scale's plausibility is judged on the first (the main person: most frames and largest)."""
+    all, the scale's plausibility is judged on the first (the main person: most frames and largest).
+    keypoints: track id -> the pose model's 2D keypoints (Keypoints2D), which say where feet are planted."""
     start, end = frame_range
     bodies = [bodies] if isinstance(bodies, BodyTrack) else list(bodies)
     R, C = camera.R.copy(), camera.t.copy()
@@ -334,7 +337,11 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         shift_result_vertically(result, -floor)
         result.extra["floor_shift_m"] = -floor
     for person in result.people:
-        smooth_root_and_plant(person, fps, result.camera.t[person.frames - start])
+        rows = person.frames - start
+        seen = (keypoints or {}).get(int(person.track_id))
+        stance = None if seen is None else planted_feet(
+            person, seen, result.camera.R[rows], result.camera.t[rows], result.camera.intrinsics, fps)
+        smooth_root_and_plant(person, fps, result.camera.t[rows], stance)
         slow = slow_motion_warning(person, fps, capture_given=capture_fps is not None)
         if slow:
             result.warnings.append(f"{person.name}: {slow}" if len(result.people) > 1 else slow)

@@ -9,6 +9,7 @@ from scipy.sparse.linalg import spsolve
 
 from ..contract.schema import PersonTrack
 from ..skeleton import ABOVE_SOLE, forward_kinematics, frame_runs
+from .foot_hold import hold_planted_feet
 
 CONTACT_HEIGHT_M = 0.05
 CONTACT_SPEED_MPS = 0.6
@@ -98,12 +99,15 @@ def smooth_depth_along_rays(root: np.ndarray, centres: np.ndarray, frames: np.nd
     return out
 
 
-def smooth_root_and_plant(person: PersonTrack, fps: float, camera_centres: np.ndarray | None = None) -> None:
+def smooth_root_and_plant(person: PersonTrack, fps: float, camera_centres: np.ndarray | None = None,
+                          stance: np.ndarray | None = None) -> None:
     """In place: the root's distance from the camera smoothed along each frame's ray (where the
     camera centres of the person's frames are given), TRAM's Gaussian smoothing of the world root,
     then vertical corrections that put the lower foot on the floor wherever a foot is in contact
     (smoothed, so there are no pops), and wherever a foot is under the floor, then planted feet
-    locked against sliding."""
+    locked against sliding. stance (M,2): the planted feet where the picture can say
+    (tram_engine.world.stance.planted_feet); they are the feet put on the floor, each is held at one
+    place by turning its leg, and they are the contacts."""
     frames = person.frames
     if camera_centres is not None:
         along = smooth_depth_along_rays(person.joints_world[:, 0], camera_centres, frames) - person.joints_world[:, 0]
@@ -120,7 +124,10 @@ def smooth_root_and_plant(person: PersonTrack, fps: float, camera_centres: np.nd
     heights = sole_heights(person.joints_world)
     low = heights.min(axis=1)
     lowest = np.argmin(heights, axis=1)
-    slow = foot_speeds(person.joints_world, frames, fps)[np.arange(len(low)), lowest] < CONTACT_SPEED_MPS
+    if stance is None:
+        slow = foot_speeds(person.joints_world, frames, fps)[np.arange(len(low)), lowest] < CONTACT_SPEED_MPS
+    else:
+        slow = stance[np.arange(len(low)), lowest]
     # Nobody walks through the floor: a foot a little under it is lifted whatever its speed. On the
     # tennis clip the server's feet were 5-12 cm under for 30 frames after each serve.
     sunk = (low < 0) & (low > -SNAP_LIMIT_M)
@@ -135,8 +142,14 @@ def smooth_root_and_plant(person: PersonTrack, fps: float, camera_centres: np.nd
                 dz[run] = gaussian_filter1d(dz[run], 2.0, mode="nearest")
         person.joints_world[:, :, 2] += dz[:, None]
         person.transl_world[:, 2] += dz
+    # The lock keeps the 3D cue: moving the whole body against every foot the picture holds planted
+    # took it off the person in the picture (rendered orbit: reprojection 5.5 -> 7.3% of the box).
     lock_planted_feet(person, fps)
-    person.contacts = foot_contacts(person.joints_world, frames, fps)
+    if stance is None:
+        person.contacts = foot_contacts(person.joints_world, frames, fps)
+        return
+    hold_planted_feet(person, stance)
+    person.contacts = np.asarray(stance, bool).copy()
 
 
 def lock_planted_feet(person: PersonTrack, fps: float) -> None:
