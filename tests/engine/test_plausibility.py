@@ -120,15 +120,16 @@ def test_feet_that_never_stop_fail_only_the_contact_check():
 
 def test_feet_below_the_frame_are_not_judged_on_the_floor():
     # Filmed from 2 m, her feet are below the picture's edge: the pose model guessed them, so soles
-    # 0.3 m under the floor there say nothing (the nearest woman of a street clip).
+    # 0.3 m under the floor there say nothing (the nearest woman of a street clip), nor does whether
+    # they are planted.
     def close_and_sunk(r):
         r.camera.t[:, 1] = -2.0
         r.people[0].joints_world[:, :, 2] -= 0.3
     result = _break(close_and_sunk)
     numbers, verdict = evaluate(result)
     person = numbers["people"][0]
-    assert person["contact_share"] > 0.7 and "contact_within_10cm" not in person
-    assert "feet_on_floor" not in verdict.names()
+    assert "contact_share" not in person and "contact_within_10cm" not in person
+    assert "feet_on_floor" not in verdict.names() and "foot_contact" not in verdict.names()
     # The same sunk feet seen from 5 m, inside the picture, fail the check.
     assert "feet_on_floor" in evaluate(_break(lambda r: r.people[0].joints_world.__setitem__(
         (slice(None), slice(None), 2), r.people[0].joints_world[:, :, 2] - 0.3)))[1].names()

@@ -19,6 +19,7 @@ from ..skeleton import ABOVE_SOLE, frame_runs, template_rest_joints
 
 SPEED_WINDOW_S = 1.0 / 6.0       # speeds over this span: per-frame depth jitter of a monocular body averages out
 PLANTED_SPEED_MPS = 0.3          # a foot slower than this is planted, whatever its height
+MIN_FEET_SEEN_FRAMES = 10        # the share of frames with a planted foot is judged over at least this many
 HEAD_JOINT, PELVIS = 15, 0
 FEET = ((7, 10), (8, 11))        # (ankle, toe), left and right
 _TEMPLATE = template_rest_joints()
@@ -179,10 +180,13 @@ def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict
     out["root_speed_median_mps"], out["root_speed_p95_mps"] = _percentiles(
         windowed_speed(person.joints_world[:, PELVIS], frames, fps))
     planted, sole = _planted_feet(person.joints_world, frames, fps)
-    out["contact_share"] = float(planted.mean())
+    # A foot below the frame's edge was placed by the pose model's guess: its height and its
+    # planting say nothing (on the rugby broadcast three players' feet were never in the picture).
+    feet_seen = _feet_in_picture(person, camera, rows, s.width, s.height)
+    if feet_seen.sum() >= MIN_FEET_SEEN_FRAMES:
+        out["contact_share"] = float(planted[feet_seen].mean())
     out.update(gait(person, fps))
-    # A foot below the frame's edge was placed by the pose model's guess: its height says nothing.
-    judged = planted & _feet_in_picture(person, camera, rows, s.width, s.height)
+    judged = planted & feet_seen
     if judged.any():
         out["contact_foot_height_m"] = float(np.median(sole[judged]))
         out["contact_within_10cm"] = float(np.mean(np.abs(sole[judged]) <= 0.10))
