@@ -4,6 +4,7 @@ detector adding a finder's person that the full pass missed (fake models: no npm
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -157,6 +158,54 @@ def test_detector_adds_the_person_the_full_pass_missed(tmp_path, monkeypatch):
     assert [d.source for d in dets] == ["finder"]
     assert len(calls) == 1                               # the second box is the same person: not posed again
     assert detector.passes["finder"] == 1 and detector.passes["roi"] == 1
+
+
+def test_a_person_no_pose_describes_is_left_for_the_camera_mask(tmp_path, monkeypatch):
+    """Half behind someone, BlazePose's ROI model gives up on a person the finder still sees: the
+    detector hands their box on (the union mask covers it), and not the box of a person it posed."""
+    pytest.importorskip("mediapipe")
+    from tram_engine.people.detect import MultiPoseDetector
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    posed, hidden = coco_person(hips=(80, 120), torso=30), coco_person(hips=(240, 120), torso=30)
+
+    def roi_pose(rgb, roi):
+        near_posed = abs(roi[0][0] - 80) < 20
+        return (_detection_of(posed).landmarks, np.zeros((33, 3)), None, 0.9) if near_posed else None
+
+    detector = MultiPoseDetector((320, 240), 30.0, scan_every=0, finder=lambda rgb: [posed, hidden], roi_pose=roi_pose)
+    try:
+        dets = detector.detect(np.zeros((240, 320, 3), np.uint8))
+    finally:
+        detector.close()
+    assert len(dets) == 1
+    assert len(detector.unposed) == 1 and np.array_equal(detector.unposed[0], hidden.box)
+
+
+def test_the_camera_mask_covers_the_box_of_a_person_no_pose_describes(tmp_path, monkeypatch):
+    pytest.importorskip("mediapipe")
+    import tram_engine.people.lite as lite
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    hidden = coco_person(hips=(240, 120), torso=30)
+
+    class GivesUp:                        # the ROI model sees no pose where the finder saw the person
+        def __call__(self, rgb, roi):
+            return None
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(lite, "choose_finder", lambda *a, **k: (lambda rgb: [hidden], GivesUp(), "movenet", None))
+    frames = [np.zeros((240, 320, 3), np.uint8) for _ in range(3)]
+    people = lite.detect_people(iter(frames), tmp_path / "people", (320, 240), total=3, scan_every=0)
+    assert people.tracks == []
+    union = cv2.imread(str(tmp_path / "people" / "masks" / "000001.png"), cv2.IMREAD_GRAYSCALE) > 0
+    x1, y1, x2, y2 = np.round(hidden.box).astype(int)
+    assert union[y1:y2, x1:x2].all()
+    outside = np.ones_like(union)
+    outside[max(y1 - 10, 0):y2 + 10, max(x1 - 10, 0):x2 + 10] = False
+    assert not union[outside].any()
 
 
 def test_a_tracked_persons_pose_must_be_near_its_prediction():

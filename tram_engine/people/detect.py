@@ -140,6 +140,7 @@ class MultiPoseDetector:
         self._crop_landmarkers: dict[int, object] = {}    # made on first use (about 0.5 s each)
         self._tiles = square_tiles(*self.work_size)
         self._count = 0
+        self.unposed: list[np.ndarray] = []    # the last frame's finder boxes that no pose describes
         self.passes = {"full": 0, "finder": 0, "roi": 0, "seeded": 0, "scan": 0}
 
     def close(self):
@@ -205,7 +206,9 @@ class MultiPoseDetector:
                found=None) -> list[Detection]:
         """rgb: the work image. predicted: boxes (work pixels) where tracked people should be, and
         predicted_landmarks their (33,3) landmarks there (optional, in the same order). found: the
-        finder's people on this frame where the caller ran the finder already, else None."""
+        finder's people on this frame where the caller ran the finder already, else None.
+        Afterwards `unposed` holds the boxes (work pixels) of the finder's people that no pose
+        describes: BlazePose gives up on a person half behind another, who still moves in the picture."""
         W, H = self.work_size
         timestamp = int(round(self._count * 1000.0 / self.fps))
         self._count += 1
@@ -217,6 +220,7 @@ class MultiPoseDetector:
         seeds = [PersonBox(np.asarray(b, float), 0.0, None if lm is None else lm[list(COCO_IN_BLAZEPOSE)])
                  for b, lm in zip(predicted, landmarks)]
         seeded = 0
+        people = []
         if self.finds(self._count - 1):
             self.passes["finder"] += 1
             people = self.finder(rgb) if found is None else found
@@ -251,4 +255,6 @@ class MultiPoseDetector:
         if self.scan_every and (self._count - 1) % self.scan_every == 0:
             for x, y, side in self._tiles:
                 dets += self._crop(rgb, x, y, side, self._crop_landmarker(4), "scan")
-        return merge_duplicates(dets)
+        dets = merge_duplicates(dets)
+        self.unposed = [p.box for p in people if not found_already(p, dets)]
+        return dets

@@ -25,8 +25,9 @@ from .landmark_graph import BlazePoseLandmarkGraph
 from .track import Tracker, TrackerSettings
 
 # 2: person finders seed BlazePose; 3: known people matched first; 4: tracks that resume a lost one stitched;
-# 5: the ROI landmark model from the mediapipe wheel (its masks thresholded as probabilities)
-BACKEND = "blazepose-full-multi-5"
+# 5: the ROI landmark model from the mediapipe wheel (its masks thresholded as probabilities);
+# 6: people the finder saw and no pose describes are masked for the camera by their boxes
+BACKEND = "blazepose-full-multi-6"
 MASK_WIDTH = 640               # masks are written at most this wide
 MIN_PERSON_HEIGHT_FRACTION = 0.08
 CAMERA_MASK_DILATION = 0.01    # of the mask width: the union mask also hides a person's blurred edges
@@ -164,7 +165,11 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
                                    found)
             labels = paint_labels(dets, mask_size, mask_size[0] / detector.work_size[0])
             cv2.imwrite(str(label_dir / f"{index:06d}.png"), labels)
-            cv2.imwrite(str(union_dir / f"{index:06d}.png"), cv2.dilate((labels > 0).astype(np.uint8) * 255, kernel))
+            union = (labels > 0).astype(np.uint8) * 255
+            for box in detector.unposed:      # no mask of their own: their box keeps them out of the camera's map
+                x1, y1, x2, y2 = np.round(np.asarray(box) * mask_size[0] / detector.work_size[0]).astype(int)
+                union[max(y1, 0):max(y2, 0), max(x1, 0):max(x2, 0)] = 255
+            cv2.imwrite(str(union_dir / f"{index:06d}.png"), cv2.dilate(union, kernel))
             boxes = np.array([d.box * to_source for d in dets]).reshape(-1, 4)
             keypoints = np.array([np.column_stack([d.landmarks[:, :2] * to_source, d.landmarks[:, 2]]) for d in dets])
             appearance = [torso_histogram(rgb, d.landmarks, d.box) for d in dets]
