@@ -103,15 +103,20 @@ def test_a_held_foot_stays_at_one_place_and_nothing_else_moves():
     assert np.allclose(person.joints_cam, person.joints_world, atol=1e-9)
 
 
-def test_the_hold_fades_in_without_a_jump():
+def test_the_hold_fades_in_and_out_over_three_frames():
+    """Outside a stance the ankle moves towards the held place by 3/4, 2/4 and 1/4 of the way (a hard
+    switch would jump there in one frame), and the held place is the stance's median."""
     person = _jittery_person()
     stance = np.zeros((24, 2), bool)
     stance[8:18, 1] = True
     before = person.joints_world[:, 8].copy()
+    held = np.median(before[8:18], axis=0)
     hold_planted_feet(person, stance)
-    step = np.linalg.norm(np.diff(person.joints_world[:, 8], axis=0), axis=1)
-    jitter = np.linalg.norm(np.diff(before, axis=0), axis=1)
-    assert step.max() <= jitter.max() * 1.5
+    after = person.joints_world[:, 8]
+    np.testing.assert_allclose(after[8:18], np.tile(held, (10, 1)), atol=1e-9)
+    for frames, share in (((7, 18), 0.75), ((6, 19), 0.5), ((5, 20), 0.25), ((4, 21), 0.0)):
+        for f in frames:
+            np.testing.assert_allclose(after[f], before[f] + share * (held - before[f]), atol=1e-9)
 
 
 def test_compose_world_holds_the_feet_the_keypoints_show_planted():
