@@ -15,7 +15,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +24,9 @@ from . import __version__
 from .body.lite import FIT_VERSION as LITE_FIT_VERSION
 from .body.lite import BodyTrack, fit_body, smpl_keypoints
 from .camera.base import CameraEstimate
-from .camera.gravity import rotation_between
 from .camera.lens import focal_pixels
 from .camera.lite import BACKEND as LITE_CAMERA_BACKEND
-from .contract import CameraTrack, Result, Source, save_result
-from .metrics.plausibility import slow_motion_warning
+from .contract import Result, save_result
 from .people import detect_people, load_people, save_people, select_people
 from .people.lite import BACKEND as PEOPLE_BACKEND
 from .people.lite import resolve_detector
@@ -36,21 +34,10 @@ from .people.paper.stage import BACKEND as PAPER_PEOPLE_BACKEND
 from .people.paper.stage import MODEL_FILES as PAPER_PEOPLE_FILES
 from .progress import NullReporter
 from .video import open_frames
-from .world import compose_person, floor_height_from_feet, shift_result_vertically
-from .world.contacts import floor_from_feet, smooth_root_and_plant
-from .world.floor import choose_up, feet_in_view, floor_of_planted_feet
-from .world.stance import planted_feet
-from .world.upright import angle_deg, people_up
-from .world.people_scale import scale_from_people
+from .world.scene import compose_world, jsonable
 
 
 BACKENDS = ("lite", "paper")
-
-
-UP = np.array([0.0, 0.0, 1.0])
-FEET_PLANE_SPREAD_M = 1.0     # two standard deviations of the feet across their narrow direction, to fix a tilt
-SPRINTER_MPS = 10.5           # a scale cue that makes the main person faster than this (p95) is impossible
-CAR_MPS = 30.0                # or that makes a filmed-by-hand camera faster than this
 
 
 class NoPersonError(ValueError):
@@ -267,186 +254,11 @@ def _say_what_is_implausible(result: Result, keypoints: dict) -> None:
     result.extra["checks"] = verdict.to_dict()
 
 
-def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, source, video: Path, frame_range,
-                  options, keypoints: dict | None = None) -> Result:
-    """Every body in one world. bodies: most prominent first; the metric scale and the floor come from
-    all, the scale's plausibility is judged on the first (the main person: most frames and largest).
-    keypoints: track id -> the pose model's 2D keypoints (Keypoints2D), which say where feet are planted."""
-    start, end = frame_range
-    bodies = [bodies] if isinstance(bodies, BodyTrack) else list(bodies)
-    R, C = camera.R.copy(), camera.t.copy()
-    warnings = list(camera.warnings)
-    capture_fps = options.capture_fps
-    fps = float(capture_fps or source.fps or 30.0)      # speeds and filters run on the real world's clock
-    # A camera that only turns has no path to scale.
-    scaled_by_people = not camera.scale_source.startswith("depth:") and not camera.static \
-        and not camera.stats.get("motion_class", "").startswith("rotation")
-
-    def scale_camera(R, C, floor_known):
-        if camera.scale_source.startswith("depth:"):
-            return C, {"source": camera.scale_source, "scale": camera.scale,
-                       **{k: camera.stats[k] for k in ("depth_model", "depth_size", "keyframe_scales")
-                          if k in camera.stats}}, []
-        if not scaled_by_people:
-            return C, {"source": "none"}, []
-        scale, diag, cue_warnings = _people_scale(R, C, bodies, start, fps, floor_known, options.height)
-        if scale is None:
-            return C, {"source": "none", **diag}, cue_warnings + [
-                "the metric scale could not be found from the person: the camera path is up to scale"]
-        return C * scale, {"source": "none", **diag, "scale": scale}, cue_warnings
-
-    C_scaled, scale_info, scale_warnings = scale_camera(R, C, camera.gravity_aligned)
-    people = [_person_in_world(b, R, C_scaled, start) for b in bodies]
-    feet_seen = [feet_in_view(b.joints_cam(), camera.intrinsics, source.width, source.height) for b in bodies]
-    chosen, gravity_info = _choose_gravity(camera, people, feet_seen, R, C_scaled, fps)
-    if chosen is not None and angle_deg(chosen.up, UP) > 0.0:
-        tilt = rotation_between(chosen.up, UP)
-        R, C = np.einsum("ij,fjk->fik", tilt, R), C @ tilt.T
-        if camera.gravity_aligned and scale_info.get("used_cue") == "floor":
-            # The scene's plane was not the floor: its camera height says nothing of the scale.
-            C_scaled, scale_info, scale_warnings = scale_camera(R, C, False)
-        else:
-            C_scaled = C_scaled @ tilt.T
-        people = [_person_in_world(b, R, C_scaled, start) for b in bodies]
-        if chosen.name != "level":
-            warnings = [w for w in warnings if "camera is assumed level" not in w]
-    warnings += scale_warnings + gravity_info.pop("warnings")
-    C = C_scaled
-    for b in bodies:
-        warnings += [f"person_{b.track_id}: {w}" if len(bodies) > 1 else w for w in b.warnings]
-    result = Result(
-        source=Source(video=str(video.resolve()), fps=float(source.fps or 30.0), width=source.width,
-                      height=source.height, frame_count=source.frame_count, frame_range=(start, end),
-                      capture_fps=capture_fps),
-        camera=CameraTrack(intrinsics=camera.intrinsics, R=R, t=C, valid=camera.valid, static=camera.static,
-                           scale=float(scale_info.get("scale", 1.0)), scale_source=scale_info["source"],
-                           focal_source=camera.focal_source),
-        people=people, take=video.stem, engine_version=__version__,
-        backends={"video": "opencv", "people": f"lite:{PEOPLE_BACKEND}",
-                  "camera": camera.stats.get("backend", "lite:colmap"),
-                  "scale": _scale_backend(scale_info["source"]), "body": bodies[0].backend, "world": "lite"},
-        settings={k: v for k, v in asdict(options).items() if v is not None},
-        warnings=warnings,
-        extra={"camera_stats": _jsonable(camera.stats), "scale": _jsonable(scale_info),
-               "gravity": _jsonable(gravity_info)},
-    )
-    planted = floor_of_planted_feet([(p.joints_world, p.frames, seen) for p, seen in zip(result.people, feet_seen)],
-                                    fps)
-    floor = planted if planted is not None else floor_height_from_feet(result.people)
-    if floor is not None:  # the floor the people stand on (one floor for all) is the one the animator sees
-        shift_result_vertically(result, -floor)
-        result.extra["floor_shift_m"] = -floor
-    for person in result.people:
-        rows = person.frames - start
-        seen = (keypoints or {}).get(int(person.track_id))
-        stance = None if seen is None else planted_feet(
-            person, seen, result.camera.R[rows], result.camera.t[rows], result.camera.intrinsics, fps)
-        smooth_root_and_plant(person, fps, result.camera.t[rows], stance)
-        slow = slow_motion_warning(person, fps, capture_given=capture_fps is not None)
-        if slow:
-            result.warnings.append(f"{person.name}: {slow}" if len(result.people) > 1 else slow)
-    return result
-
-
-def _choose_gravity(camera: CameraEstimate, people, feet_seen, R, C, fps: float):
-    """The up under which the people's planted feet share one floor (tram_engine.world.floor), among
-    the scene's floor plane, a plane through the feet, the camera held level and the upright people.
-    Returns (the chosen fit or None, diagnostics with their warnings)."""
-    candidates = [("scene floor", UP)] if camera.gravity_aligned else []
-    # Feet along a line (one person walking straight) fit planes of any tilt about that line.
-    plane = floor_from_feet(np.concatenate([p.joints_world for p in people]), min_spread_m=FEET_PLANE_SPREAD_M)
-    if plane is not None:
-        candidates.append(("feet", plane[0]))
-    level = -R[:, :, 1].mean(axis=0)               # the cameras' average up (image up)
-    candidates.append(("level", level / np.linalg.norm(level)))
-    upright = people_up([p.joints_world for p in people])
-    if upright is not None:
-        candidates.append(("upright people", upright[0]))
-    chosen, fits = choose_up(candidates, [(p.joints_world, p.frames, seen) for p, seen in zip(people, feet_seen)],
-                             C, fps)
-    info = {"candidates": [{"name": f.name, "tilt_deg": angle_deg(f.up, UP), "on_floor": f.on_floor,
-                            "camera_height_m": f.camera_height, "planted": f.planted} for f in fits],
-            "warnings": []}
-    if chosen is None:
-        if camera.static:
-            info["warnings"].append("the people's feet were planted too rarely to find the floor's tilt: "
-                                    "the camera is assumed level")
-        return None, info
-    info["used"] = chosen.name
-    if chosen.name == "scene floor" or (chosen.name == "level" and not camera.gravity_aligned):
-        return chosen, info      # the camera stage's own premise, and its own warning
-    what = {"feet": "a plane through the people's feet", "level": "the camera held level",
-            "upright people": "the upright people"}[chosen.name]
-    first = fits[0]
-    if camera.gravity_aligned:
-        info["warnings"].append(
-            f"the scene's floor plane leaves the people's planted feet off one floor ({first.on_floor:.0%} within "
-            f"10 cm, camera {first.camera_height:.1f} m up): gravity is taken from {what} ({chosen.on_floor:.0%}, "
-            f"camera {chosen.camera_height:.1f} m up)")
-    elif chosen.name == "feet":
-        info["warnings"].append("gravity and floor taken from the people's feet (no floor in the scene)")
-    else:
-        info["warnings"].append(f"gravity taken from {what}: {chosen.on_floor:.0%} of the planted feet on one floor, "
-                                f"camera {chosen.camera_height:.1f} m up")
-    return chosen, info
-
-
-def _people_scale(R, C, bodies: list[BodyTrack], start: int, fps: float, floor_known: bool, height: float | None):
-    """The scale from every person's cues (floor contact, planted feet), pooled; each cue is checked
-    for the motion it implies for the main person (bodies[0]): a person faster than a sprinter or a
-    camera faster than a car rejects it. R, C: the camera of every frame from `start`.
-    Returns (scale or None, diagnostics for the result's extra, warnings)."""
-    from .metrics.plausibility import windowed_speed
-
-    views = [(R[b.frames - start], C[b.frames - start], b.joints_cam()) for b in bodies]
-    _, diag = scale_from_people(views, floor_known)
-    cam_R, cam_C, joints_cam = views[0]
-    body = bodies[0]
-    cues = {name: diag[key] for name, key in (("floor", "floor_scale"), ("planted_feet", "sliding_scale"))
-            if diag.get(key)}
-    frames = np.arange(len(cam_C))
-    implied = {}
-    for name, s in cues.items():
-        root = np.einsum("mij,mj->mi", cam_R, joints_cam[:, 0]) + s * cam_C
-        camera_p95 = np.nanpercentile(windowed_speed(s * cam_C, frames, fps), 95) if len(frames) > 1 else 0.0
-        implied[name] = (float(np.nanpercentile(windowed_speed(root, body.frames, fps), 95)), float(camera_p95))
-    rejected = {n for n, (person, moving) in implied.items() if person > SPRINTER_MPS or moving > CAR_MPS}
-    kept = [n for n in ("floor", "planted_feet") if n in cues and n not in rejected]
-    out = {**diag, "cues": cues, "rejected_cues": sorted(rejected)}
-    warnings = [f"the {name.replace('_', ' ')} scale ({cues[name]:.3g}) is rejected: the person would run at "
-                f"{implied[name][0]:.1f} m/s and the camera move at {implied[name][1]:.1f} m/s"
-                for name in sorted(rejected)]
-    if not cues:
-        return None, out, warnings
-    used = kept[0] if kept else min(cues, key=lambda n: implied[n][0])
-    out.update(source="people:floor" if used == "floor" else "people:foot-sliding", used_cue=used)
-    if len(kept) == 2 and abs(np.log(cues["floor"] / cues["planted_feet"])) > np.log(1.3):
-        warnings.append(f"scale from the floor ({cues['floor']:.3g}) and from planted feet "
-                        f"({cues['planted_feet']:.3g}) disagree by more than 30%")
-    if not kept:
-        warnings.append("every scale cue implies impossible motion: the least impossible is used")
-    if height is None:
-        warnings.append("the metric scale assumes an adult's height (the body's size comes from the pose "
-                        "model): give --height for a child or an unusually tall person")
-    return cues[used], out, warnings
-
-
-def _person_in_world(body: BodyTrack, R: np.ndarray, C: np.ndarray, start: int):
-    rows = body.frames - start
-    return compose_person(body.track_id, body.frames, body.rotmats_cam, body.transl_cam, body.rest_joints,
-                          R[rows], C[rows], betas=body.betas, confidence=body.confidence,
-                          body_model="skeleton" if body.betas is None else "smpl", name=f"person_{body.track_id}")
-
-
-def _jsonable(value):
-    return json.loads(json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
-
-
 def _save_camera(est: CameraEstimate, path: Path) -> None:
     meta = {"start": est.start, "image_size": list(est.image_size), "static": est.static,
             "focal_source": est.focal_source, "keyframes": est.keyframes, "scale": est.scale,
             "scale_source": est.scale_source, "gravity_aligned": est.gravity_aligned, "warnings": est.warnings,
-            "stats": _jsonable(est.stats)}
+            "stats": jsonable(est.stats)}
     np.savez(path, R=est.R, t=est.t, intrinsics=est.intrinsics, valid=est.valid,
              points=est.points if est.points is not None else np.zeros((0, 3)),
              meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
@@ -542,12 +354,6 @@ def _models_root(options: ReconstructOptions) -> Path:
     from .models import default_models_dir
 
     return Path(options.models) if options.models else default_models_dir()
-
-
-def _scale_backend(source: str) -> str:
-    if source.startswith("depth:"):
-        return "paper:" + source.split(":", 1)[1]
-    return "lite:people" if source != "none" else "none"
 
 
 def _paper_people(frames, folder: Path, size: tuple, start: int, total: int, files: dict, options, reporter):

@@ -7,7 +7,8 @@ import numpy as np
 
 from tram_engine.body.lite import BodyTrack
 from tram_engine.camera.base import CameraEstimate
-from tram_engine.pipeline import ReconstructOptions, compose_world
+from tram_engine.pipeline import ReconstructOptions
+from tram_engine.world.scene import compose_world
 from tram_engine.skeleton import template_rest_joints
 from tram_engine.world.contacts import check_consistency
 

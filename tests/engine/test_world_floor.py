@@ -9,7 +9,8 @@ import pytest
 
 from tram_engine.body.lite import BodyTrack
 from tram_engine.camera.base import CameraEstimate
-from tram_engine.pipeline import ReconstructOptions, compose_world
+from tram_engine.pipeline import ReconstructOptions
+from tram_engine.world.scene import compose_world
 from tram_engine.skeleton import template_rest_joints
 from tram_engine.world.floor import CAMERA_HEIGHT_M
 
@@ -58,7 +59,7 @@ def test_a_floor_below_the_camera_is_taken():
 def test_a_scale_cue_that_implies_impossible_motion_is_rejected():
     """SfM's floor 1 cm below a camera that moves a unit per frame: the floor cue's scale would fly
     the camera at thousands of m/s."""
-    from tram_engine.pipeline import _people_scale
+    from tram_engine.world.scene import _people_scale
 
     F = 40
     rest = template_rest_joints(1.75)

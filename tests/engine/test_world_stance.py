@@ -124,7 +124,8 @@ def test_compose_world_holds_the_feet_the_keypoints_show_planted():
 
     from tram_engine.body.lite import BodyTrack
     from tram_engine.camera.base import CameraEstimate
-    from tram_engine.pipeline import ReconstructOptions, compose_world
+    from tram_engine.pipeline import ReconstructOptions
+    from tram_engine.world.scene import compose_world
 
     F = 45
     rest = template_rest_joints(1.75)

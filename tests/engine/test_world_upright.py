@@ -8,7 +8,8 @@ import pytest
 
 from tram_engine.body.lite import BodyTrack
 from tram_engine.camera.base import CameraEstimate
-from tram_engine.pipeline import ReconstructOptions, compose_world
+from tram_engine.pipeline import ReconstructOptions
+from tram_engine.world.scene import compose_world
 from tram_engine.skeleton import ABOVE_SOLE, forward_kinematics, template_rest_joints
 from tram_engine.world.floor import feet_in_view, floor_of_planted_feet
 from tram_engine.world.upright import MIN_UPRIGHT_FRAMES, angle_deg, people_up, upright_axes
