@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from tram_engine.people.detect import COCO_IN_BLAZEPOSE, Detection, close_to, found_already
+from tram_engine.people.detect import COCO_IN_BLAZEPOSE, Detection, close_to, found_already, mask_inside, same_person
 from tram_engine.people.finders import NanoDetFinder, PersonBox, RoiPose, nms, roi_from_keypoints
 from tram_engine.people.landmark_graph import LandmarkOutput
 from tram_engine.people.lite import choose_finder
@@ -146,7 +146,7 @@ def test_detector_adds_the_person_the_full_pass_missed(tmp_path, monkeypatch):
     twice = [person, PersonBox(person.box + 1.0, 0.5, person.keypoints + [1.0, 1.0, 0.0])]
     calls = []
 
-    def roi_pose(rgb, roi):
+    def roi_pose(rgb, roi, hidden=None):
         calls.append(roi)
         return _detection_of(person).landmarks, np.zeros((33, 3)), None, 0.9
 
@@ -169,7 +169,7 @@ def test_a_person_no_pose_describes_is_left_for_the_camera_mask(tmp_path, monkey
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     posed, hidden = coco_person(hips=(80, 120), torso=30), coco_person(hips=(240, 120), torso=30)
 
-    def roi_pose(rgb, roi):
+    def roi_pose(rgb, roi, hidden=None):
         near_posed = abs(roi[0][0] - 80) < 20
         return (_detection_of(posed).landmarks, np.zeros((33, 3)), None, 0.9) if near_posed else None
 
@@ -182,6 +182,62 @@ def test_a_person_no_pose_describes_is_left_for_the_camera_mask(tmp_path, monkey
     assert len(detector.unposed) == 1 and np.array_equal(detector.unposed[0], hidden.box)
 
 
+def _masked(detection: Detection, box, size=(240, 320)) -> Detection:
+    mask = np.zeros(size, np.float32)
+    x1, y1, x2, y2 = np.round(box).astype(int)
+    mask[y1:y2, x1:x2] = 1.0
+    return Detection(detection.landmarks, detection.world, mask, detection.source)
+
+
+def test_the_pose_model_looks_again_behind_the_people_found(tmp_path, monkeypatch):
+    """A person half behind another: the ROI aligned on them still shows the one in front, and the pose
+    model describes that one. The detector looks again with the people found painted out."""
+    pytest.importorskip("mediapipe")
+    from tram_engine.people.detect import MultiPoseDetector
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    front, behind = coco_person(hips=(150, 120), torso=30), coco_person(hips=(185, 115), torso=25)
+    front_pose = _masked(_detection_of(front), front.box)
+    calls = []
+
+    def roi_pose(rgb, roi, hidden=None):
+        calls.append(hidden is not None)
+        if hidden is not None and hidden[120, 150]:        # the one in front is painted out
+            return _detection_of(behind).landmarks, np.zeros((33, 3)), None, 0.9
+        return front_pose.landmarks, np.zeros((33, 3)), front_pose.mask, 0.9
+
+    detector = MultiPoseDetector((320, 240), 30.0, scan_every=0, finder=lambda rgb: [front, behind], roi_pose=roi_pose)
+    try:
+        dets = detector.detect(np.zeros((240, 320, 3), np.uint8))
+    finally:
+        detector.close()
+    assert calls == [False, False, True]
+    centres = sorted(float(d.landmarks[[23, 24], 0].mean()) for d in dets)
+    np.testing.assert_allclose(centres, [150, 185])
+    assert detector.unposed == []
+
+
+def test_a_pose_on_part_of_another_body_is_a_duplicate():
+    walker = coco_person(hips=(160, 150), torso=40)
+    pose = _masked(_detection_of(walker), walker.box)
+    backpack = _masked(_detection_of(coco_person(hips=(160, 110), torso=15)), (150, 90, 170, 130))
+    assert mask_inside(backpack, pose)
+    # a smaller person behind him shows beside him: most of her mask is her own
+    behind = _masked(_detection_of(coco_person(hips=(200, 140), torso=25)), (185, 80, 215, 190))
+    assert not mask_inside(behind, pose)
+
+
+def test_a_finders_box_replaces_only_the_prediction_of_the_same_person():
+    from tram_engine.people.boxes import box_iou
+
+    predicted = coco_person(hips=(100, 200), torso=40)
+    assert same_person(predicted, coco_person(hips=(103, 201), torso=40))
+    # someone nearer the camera, in front of the tracked person: their boxes overlap, their keypoints do not
+    in_front = coco_person(hips=(115, 230), torso=60)
+    assert box_iou(predicted.box, in_front.box)[0, 0] > 0.3
+    assert not same_person(predicted, in_front)
+
+
 def test_the_camera_mask_covers_the_box_of_a_person_no_pose_describes(tmp_path, monkeypatch):
     pytest.importorskip("mediapipe")
     import tram_engine.people.lite as lite
@@ -190,7 +246,7 @@ def test_the_camera_mask_covers_the_box_of_a_person_no_pose_describes(tmp_path, 
     hidden = coco_person(hips=(240, 120), torso=30)
 
     class GivesUp:                        # the ROI model sees no pose where the finder saw the person
-        def __call__(self, rgb, roi):
+        def __call__(self, rgb, roi, hidden=None):
             return None
 
         def close(self):
@@ -235,7 +291,7 @@ def test_the_finder_runs_a_frame_ahead_on_one_torch_thread_and_each_frame_keeps_
     class FakeRoiPose:
         closed = False
 
-        def __call__(self, rgb, roi):
+        def __call__(self, rgb, roi, hidden=None):
             return _detection_of(coco_person(hips=tuple(roi[0]), torso=30)).landmarks, np.zeros((33, 3)), None, 0.9
 
         def close(self):

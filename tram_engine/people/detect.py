@@ -10,7 +10,9 @@ merges overlapping people, so it misses small people, people seen from behind an
          small or turning people): the ROI landmark model aligned by the track's last keypoints
          where there is one, else IMAGE mode on a square crop;
   scan   IMAGE mode on overlapping square tiles every `scan_every` frames (finds small newcomers).
-Poses that describe the same body (duplicates from overlapping passes) are merged, best first.
+Where the landmark model, on a person half behind another, describes the one in front, it looks again
+with the people already found painted grey. Poses that describe the same body (duplicates from
+overlapping passes, or a pose of part of a body) are merged, best first.
 """
 
 from __future__ import annotations
@@ -78,6 +80,27 @@ def found_already(person, dets: list[Detection]) -> bool:
         if float(box_iou(person.box, d.box)[0, 0]) > 0.5:
             return True
     return False
+
+
+def mask_inside(pose: Detection, other: Detection, share: float = 0.6) -> bool:
+    """Most of `pose`'s mask lies on `other`'s: it describes part of that body (a person behind
+    another shows where the other does not)."""
+    if pose.mask is None or other.mask is None:
+        return False
+    H, W = pose.mask.shape
+    x1, y1, x2, y2 = np.clip(np.round(pose.box).astype(int), 0, [W, H, W, H])
+    mine = pose.mask[y1:y2, x1:x2] > MASK_THRESHOLD
+    if not mine.any():
+        return False
+    return float((mine & (other.mask[y1:y2, x1:x2] > MASK_THRESHOLD)).sum()) > share * float(mine.sum())
+
+
+def same_person(seed, person, reach: float = 0.15) -> bool:
+    """A track's prediction and a finder's person are one body: their COCO keypoints within `reach`
+    body heights (boxes alone: a person half behind another shares most of the other's box)."""
+    if seed.keypoints is None or person.keypoints is None:
+        return float(box_iou(seed.box, person.box)[0, 0]) > 0.3
+    return keypoint_distance(seed.keypoints, person.keypoints, seed.box[3] - seed.box[1]) < reach
 
 
 def close_to(pose: Detection, seed, reach: float = 0.25) -> bool:
@@ -186,17 +209,54 @@ class MultiPoseDetector:
         self.passes[source] += 1
         return self._poses(landmarker.detect(self._image(rgb[y:y + h, x:x + w])), x, y, w, h, source)
 
-    def _roi(self, rgb, person, source: str = "finder") -> Detection | None:
+    def _roi(self, rgb, person, dets: list[Detection], source: str = "finder") -> Detection | None:
+        """BlazePose's landmark model on the ROI aligned from `person` (a finder's person or a track's
+        prediction). Where it describes a body already found, or a body away from the person's
+        keypoints, it looked at the person in front: it looks again with the people found hidden."""
         if self.roi_pose is None:
             return None
         from .finders import roi_from_keypoints
 
+        roi = roi_from_keypoints(person)
+        pose = self._roi_pose(rgb, roi, source)
+        # A finder's keypoints are this frame's, a prediction's are last frame's: only those are checked.
+        if pose is not None and self._describes(pose, person, dets, near_keypoints=source != "finder"):
+            return pose
+        hidden = self._hidden(dets, roi)
+        if hidden is None:
+            return None
+        pose = self._roi_pose(rgb, roi, source, hidden)
+        return pose if pose is not None and self._describes(pose, person, dets, near_keypoints=True) else None
+
+    def _roi_pose(self, rgb, roi, source: str, hidden=None) -> Detection | None:
         self.passes["roi"] += 1
-        found = self.roi_pose(rgb, roi_from_keypoints(person))
+        found = self.roi_pose(rgb, roi, hidden)
         if found is None:
             return None
         landmarks, world, mask, _ = found
         return Detection(landmarks, world, mask, source)
+
+    @staticmethod
+    def _describes(pose: Detection, person, dets: list[Detection], near_keypoints: bool) -> bool:
+        """A new pose of `person`: no duplicate of a pose found (by its keypoints, or by its mask lying
+        on another's: a pose of a walker's backpack inside his own), and, if asked, near the keypoints
+        it was aligned from."""
+        if any(same_body(pose, d) or mask_inside(pose, d) for d in dets):
+            return False
+        return not near_keypoints or person.keypoints is None or close_to(pose, person)
+
+    def _hidden(self, dets: list[Detection], roi) -> np.ndarray | None:
+        """The masks of the poses found whose box reaches into the ROI, dilated by 1% of the width."""
+        centre, side, _ = roi
+        reach = np.array([*(centre - side / 2), *(centre + side / 2)])
+        near = [d for d in dets if d.mask is not None and box_iou(reach, d.box)[0, 0] > 0]
+        if not near:
+            return None
+        cover = np.zeros(near[0].mask.shape, np.uint8)
+        for d in near:
+            cover |= (d.mask > MASK_THRESHOLD).astype(np.uint8)
+        k = max(1, int(round(0.01 * self.work_size[0])))
+        return cv2.dilate(cover, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))) > 0
 
     def finds(self, index: int) -> bool:
         """Whether the finder runs on the index-th frame (from 0) handed to `detect`."""
@@ -225,12 +285,11 @@ class MultiPoseDetector:
             self.passes["finder"] += 1
             people = self.finder(rgb) if found is None else found
             # A finder's box is this frame's evidence: it replaces the prediction of the same person.
-            boxes = np.array([p.box for p in people]).reshape(-1, 4)
-            seeds = [p for p in seeds if not len(boxes) or box_iou(p.box, boxes).max() <= 0.3]
+            seeds = [p for p in seeds if not any(same_person(p, q) for q in people)]
             for person in people:
                 if seeded >= self.max_seeded or found_already(person, dets):
                     continue
-                pose = self._roi(rgb, person)
+                pose = self._roi(rgb, person, dets)
                 if pose is not None:
                     dets.append(pose)
                     seeded += 1
@@ -240,13 +299,15 @@ class MultiPoseDetector:
             if seeded >= self.max_seeded:
                 break
             box = seed.box
-            if dets and box_iou(box, np.array([d.box for d in dets])).max() > 0.3:
-                continue
             if seed.keypoints is not None and self.roi_pose is not None:
-                pose = self._roi(rgb, seed, "seeded")
-                if pose is not None and close_to(pose, seed):
+                if found_already(seed, dets):
+                    continue
+                pose = self._roi(rgb, seed, dets, "seeded")
+                if pose is not None:
                     dets.append(pose)
                     seeded += 1
+                continue
+            if dets and box_iou(box, np.array([d.box for d in dets])).max() > 0.3:
                 continue
             cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
             side = int(min(max(SEED_CROP_FACTOR * max(box[3] - box[1], box[2] - box[0]), MIN_CROP_PX), W, H))

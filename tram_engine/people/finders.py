@@ -170,6 +170,9 @@ def roi_from_keypoints(person: PersonBox, min_score: float = 0.2) -> tuple[np.nd
     return hips, 2.0 * ROI_SCALE * radius, rotation
 
 
+HIDDEN_GREY = 128
+
+
 class RoiPose:
     """BlazePose's landmark model (GHUM full, tram_engine.people.landmark_graph) on a rotated square
     ROI: 33 landmarks and world landmarks, and the person's mask, without BlazePose's face-led detector."""
@@ -187,13 +190,18 @@ class RoiPose:
         R = np.array([[c, -s], [s, c]]) * k
         return np.column_stack([R, centre - R @ np.array([self.SIZE / 2, self.SIZE / 2])])
 
-    def __call__(self, rgb: np.ndarray, roi: tuple):
+    def __call__(self, rgb: np.ndarray, roi: tuple, hidden: np.ndarray | None = None):
         """-> (landmarks (33,3) u, v, visibility; world (33,3); mask (H,W) or None; pose score),
-        or None where the model sees no pose in the ROI."""
+        or None where the model sees no pose in the ROI. hidden: (H,W) bool, pixels painted grey
+        first (people already found, so that the model looks at the one behind them)."""
         H, W = rgb.shape[:2]
         to_image = self._roi_to_image(*roi)
-        crop = cv2.warpAffine(rgb, to_image, (self.SIZE, self.SIZE), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT)
+        warp = dict(flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT)
+        crop = cv2.warpAffine(rgb, to_image, (self.SIZE, self.SIZE), **warp)
+        if hidden is not None:
+            cover = cv2.warpAffine(hidden.astype(np.uint8), to_image, (self.SIZE, self.SIZE),
+                                   flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT)
+            crop[cover > 0] = HIDDEN_GREY
         out = self.model(crop)
         if out.score < self.min_pose_score:
             return None
