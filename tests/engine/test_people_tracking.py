@@ -158,6 +158,26 @@ def test_a_person_back_with_mixed_colours_continues_his_track():
     assert [t.items for t in tracks] == [frames]
 
 
+def test_a_track_that_fills_anothers_gap_continues_it():
+    # As above, he comes back with mixed colours and a new track follows him. At frame 65 a second pose of
+    # him brings his old track back (a frame of overlap on one body), and the old track goes on from there:
+    # the new track fills the old one's gap, and he is one track over all his frames.
+    mixed = 0.05 * _colour(0) + 0.95 * _colour(3)
+    tracker = Tracker(TrackerSettings())
+    frames = [f for f in range(90) if not 30 <= f < 40]
+    for f in frames:
+        box, kp = _person(300 + 3 * f, 300)
+        colour = mixed if 40 <= f < 45 else _colour(0)
+        if f == 65:
+            tracker.update(f, np.stack([box, box + 2.0]), np.stack([kp, kp + [2.0, 2.0, 0.0]]), [colour, colour],
+                           [(f, 0), (f, 1)])
+        else:
+            tracker.update(f, box[None], kp[None], [colour], [(f, 0)])
+    tracks = tracker.finish()
+    assert len(tracks) == 1
+    assert list(tracks[0].frames) == frames and len(tracks[0].items) == len(frames)
+
+
 def test_two_people_in_a_clinch_stay_two_tracks():
     # Boxers face to face for 60 frames: boxes overlap (IoU about 0.3), centres 0.45 heights apart.
     def scene(f):

@@ -26,8 +26,9 @@ from .track import Tracker, TrackerSettings
 
 # 2: person finders seed BlazePose; 3: known people matched first; 4: tracks that resume a lost one stitched;
 # 5: the ROI landmark model from the mediapipe wheel (its masks thresholded as probabilities);
-# 6: people the finder saw and no pose describes are masked for the camera by their boxes
-BACKEND = "blazepose-full-multi-6"
+# 6: people the finder saw and no pose describes are masked for the camera by their boxes;
+# 7: the pose model looks again behind the people found; tracks fill each other's gaps
+BACKEND = "blazepose-full-multi-7"
 MASK_WIDTH = 640               # masks are written at most this wide
 MIN_PERSON_HEIGHT_FRACTION = 0.08
 CAMERA_MASK_DILATION = 0.01    # of the mask width: the union mask also hides a person's blurred edges

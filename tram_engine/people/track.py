@@ -5,11 +5,12 @@ rounds with the Hungarian method: first the confirmed tracks seen in the last fe
 overlap with the predicted box, keypoint distance, appearance, which also gates), then the
 tentative tracks by the same cost, then the lost tracks
 (predicted position and size, with a gate that widens with the time lost, and appearance:
-re-identification after an occlusion or after leaving the frame). A detection nobody claims
+re-identification after an occlusion or after leaving the frame). A body a recent track would take
+that clearly looks like a track lost a moment ago goes to that one. A detection nobody claims
 starts a tentative track that needs `min_hits` detections in a row to be confirmed. At the end,
 two tracks that followed one body at the same time are joined, a track that starts where a lost
-one would have been found again continues it, short or ghost tracks are dropped, and tracks are
-numbered by first appearance.
+one would have been found again continues it (after its end or in a gap of it), short or ghost
+tracks are dropped, and tracks are numbered by first appearance.
 """
 
 from __future__ import annotations
@@ -41,6 +42,8 @@ class TrackerSettings:
     short_gap_frames: int = 15
     short_gap_centre: float = 0.3
     short_gap_appearance_distance: float = 0.55
+    # A recent track's match that looks this much less like it than like a lost track is the lost one.
+    appearance_margin: float = 0.2
     # Two tracks whose boxes overlap (IoU) and share a centre (in body heights) in this share of
     # their common frames follow one body (two boxers in a clinch: centres 0.4-0.5 heights apart).
     duplicate_iou: float = 0.4
@@ -138,8 +141,9 @@ class Tracker:
             rows, cols = linear_sum_assignment(cost)
             taken = set()
             for r, c in zip(rows, cols):
-                if cost[r, c] < INFEASIBLE:
-                    d = free[c]
+                d = free[c]
+                if cost[r, c] < INFEASIBLE and not (group is recent and self._looks_like_lost(
+                        group[r], lost, frame, boxes[d], keypoints[d], appearance[d])):
                     self._add(group[r], frame, boxes[d], keypoints[d], appearance[d], items[d])
                     taken.add(d)
             free = [d for d in free if d not in taken]
@@ -171,7 +175,21 @@ class Tracker:
             return INFEASIBLE
         return (1 - iou) + min(kp_d, 1.0) + self.settings.appearance_weight * colour
 
-    def _lost_cost(self, t: _Track, frame, box, kp, app) -> float:
+    def _looks_like_lost(self, t: _Track, lost: list[_Track], frame, box, kp, app) -> bool:
+        """The body a recent track would take looks unlike it, and clearly like a track lost a moment ago
+        that could be there: it is that one, back (the one a track followed behind a group came out of
+        it, and the track took the person beside him for 26 frames: crossing render, seed 1). Lost for
+        longer, colours alone are too weak (a wide pose over two dancers read like one lost for 40 frames)."""
+        s = self.settings
+        mine = bhattacharyya(t.appearance, app)
+        if mine <= s.max_appearance_distance:
+            return False
+        return any(frame - other.last_frame <= s.short_gap_frames
+                   and bhattacharyya(other.appearance, app) < min(mine - s.appearance_margin, s.max_appearance_distance)
+                   and self._lost_cost(other, frame, box, kp, app) < INFEASIBLE for other in lost)
+
+    def _lost_cost(self, t: _Track, frame, box, kp, app, by_colour: bool = True) -> float:
+        """by_colour=False: where and how large only (the colours are judged elsewhere, or not at all)."""
         s = self.settings
         gap = frame - t.last_frame
         pred = t.predict(frame, s)
@@ -186,7 +204,7 @@ class Tracker:
         near = gap <= s.short_gap_frames and centre <= s.short_gap_centre
         colour_gate = s.short_gap_appearance_distance if near else s.max_appearance_distance
         # Size may change a lot while lost (a pilot sits down in the harness, a runner comes closer).
-        if centre > reach or size > np.log(2.0 + 0.02 * gap) or app_d > colour_gate:
+        if centre > reach or size > np.log(2.0 + 0.02 * gap) or (by_colour and app_d > colour_gate):
             return INFEASIBLE
         return 1.0 + centre / reach + 2.0 * app_d
 
@@ -219,23 +237,80 @@ class Tracker:
         return [TrackedPerson(k, np.array(t.frames), list(t.items)) for k, t in enumerate(kept)]
 
     def _stitch(self, tracks: list[_Track]) -> list[_Track]:
-        """A track that starts after another ended, where that one would have been found again
-        (the lost-track gates and cost, against the later track's first box and its colours over
-        all its frames), continues it. Half behind someone, a walker came back with colours mixed
-        with the other's and started a track of his own before they cleared (leave-return render)."""
+        """A track that starts after another was lost, where that one would have been found again (the
+        lost-track gates and cost, against the later track's first box and its colours over all its
+        frames), continues it: after its end, or inside a gap of it. Half behind someone, a walker came
+        back with colours mixed with the other's and started a track of his own before they cleared
+        (leave-return render); in a group of three, one was found again by his old track a frame after a
+        new one had followed him for 25 frames (crossing render)."""
         out: list[_Track] = []
         for b in sorted(tracks, key=lambda t: (t.frames[0], t.key)):
-            costs = [self._lost_cost(a, b.frames[0], b.boxes[0], b.keypoints[0], b.appearance)
-                     if a.last_frame < b.frames[0] else INFEASIBLE for a in out]
+            costs = [self._continuation_cost(a, b) for a in out]
             if not costs or min(costs) >= INFEASIBLE:
                 out.append(b)
                 continue
             a = out[int(np.argmin(costs))]
-            a.frames, a.boxes, a.keypoints, a.items = (a.frames + b.frames, a.boxes + b.boxes,
-                                                       a.keypoints + b.keypoints, a.items + b.items)
+            have = set(a.frames)
+            rows = sorted([*zip(a.frames, a.boxes, a.keypoints, a.items)]
+                          + [r for r in zip(b.frames, b.boxes, b.keypoints, b.items) if r[0] not in have],
+                          key=lambda r: r[0])
+            a.frames, a.boxes, a.keypoints, a.items = (list(c) for c in zip(*rows))
             if b.appearance is not None:
                 a.appearance = b.appearance if a.appearance is None else 0.5 * (a.appearance + b.appearance)
         return out
+
+
+    def _continuation_cost(self, a: _Track, b: _Track) -> float:
+        """How well `b` continues `a` (INFEASIBLE: not at all). `b` starts where `a`, lost, would be found
+        again: by place, size and colour; or, where `a` is back where `b` ends, by place and size alone
+        (a track that bridges a gap at both ends is that person, whatever a mixed view did to the colours)."""
+        before = _state_before(a, b, self.settings)
+        if before is None:
+            return INFEASIBLE
+        first = (b.frames[0], b.boxes[0], b.keypoints[0], b.appearance)
+        cost = self._lost_cost(before, *first)
+        if cost < INFEASIBLE or not self._back_where_ends(a, b):
+            return cost
+        return self._lost_cost(before, *first, by_colour=False)
+
+    def _back_where_ends(self, a: _Track, b: _Track) -> bool:
+        """`a` is seen again within a short gap after `b`'s last frame (or on its last frames), near `b`'s
+        last box."""
+        frames = np.asarray(a.frames)
+        later = np.flatnonzero(frames > b.frames[0])
+        if len(later) == 0:
+            return False
+        i = later[0]
+        gap = max(int(frames[i]) - b.frames[-1], 0)
+        if gap > self.settings.short_gap_frames:
+            return False
+        last = b.boxes[-1]
+        height = max(last[3] - last[1], 1.0)
+        return np.linalg.norm(_cxcywh(a.boxes[i])[:2] - _cxcywh(last)[:2]) / height <= 0.6 + 0.08 * gap
+
+
+GAP_OVERLAP_FRAMES = 5    # frames at a gap's end where both tracks may run (on one body where both have it)
+
+
+def _state_before(a: _Track, b: _Track, settings: TrackerSettings) -> _Track | None:
+    """`a` as it was when lost before `b` began, if `b` can continue it: `a` was seen before `b`'s first
+    frame and not during `b`, except in its last few frames, on the same body where both have one (the
+    old track back a moment before the new one ends). None otherwise."""
+    frames = np.asarray(a.frames)
+    before = np.flatnonzero(frames < b.frames[0])
+    if len(before) == 0 or frames[before[-1]] < b.frames[0] - settings.max_lost_frames:
+        return None
+    during = np.flatnonzero((frames >= b.frames[0]) & (frames <= b.frames[-1]))
+    if len(during) and b.frames[-1] - frames[during[0]] >= GAP_OVERLAP_FRAMES:
+        return None
+    where_b = {f: j for j, f in enumerate(b.frames)}
+    for i in during:
+        j = where_b.get(int(frames[i]))
+        if j is not None and box_iou(a.boxes[i], b.boxes[j])[0, 0] <= settings.duplicate_iou:
+            return None
+    n = before[-1] + 1
+    # The velocity then is not kept: a track lost for long is predicted where it was.
+    return _Track(a.key, a.frames[:n], a.items[:n], a.boxes[:n], a.keypoints[:n], a.appearance)
 
 
 def join_duplicates(tracks: list[_Track], settings: TrackerSettings) -> list[_Track]:
