@@ -20,6 +20,28 @@ import numpy as np
 MIN_VISIBLE_PIXELS = 400    # a person with fewer rendered pixels is not counted as visible
 MATCH_IOU = 0.3             # a track's frame belongs to the person its mask overlaps this well
 SUSTAINED = 5               # frames on another person that make a switch more than a flicker at an overlap
+MOSTLY_SEEN = 0.5           # share of a person's joints not hidden by someone else that counts as mostly seen
+
+
+def joints_seen(gt) -> np.ndarray:
+    """(P,F): share of each person's 24 joints whose pixel shows that person in the rendered mask (a joint
+    behind another person, or outside the picture, is not seen): what a keypoint model can go by."""
+    masks = gt.masks
+    F, h, w = masks.shape
+    sx, sy = w / gt.image_size[0], h / gt.image_size[1]
+    out = np.zeros((len(gt.heights), F))
+    for k in range(len(gt.heights)):
+        for f in range(F):
+            uv = gt.project(gt.joints_world[k, f], f) * [sx, sy]
+            u, v = np.round(uv).astype(int).T
+            inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            own = np.zeros(len(u), bool)
+            for du in (-1, 0, 1):        # a joint on the silhouette's edge still counts
+                for dv in (-1, 0, 1):
+                    uu, vv = np.clip(u + du, 0, w - 1), np.clip(v + dv, 0, h - 1)
+                    own |= inside & (masks[f, vv, uu] == k + 1)
+            out[k, f] = own.mean()
+    return out
 
 
 def evaluate(gt, people) -> tuple[list[dict], dict]:
@@ -43,14 +65,19 @@ def evaluate(gt, people) -> tuple[list[dict], dict]:
             if scores[best] >= MATCH_IOU:
                 owner[t.track_id][f], iou[t.track_id][f] = best, scores[best]
     rows = []
+    seen = joints_seen(gt)
     for k in range(P):
         visible = (masks == levels[k]).reshape(F, -1).sum(1) >= MIN_VISIBLE_PIXELS
         holders = {tid: int(((o == k) & visible).sum()) for tid, o in owner.items() if ((o == k) & visible).any()}
         main = max(holders, key=holders.get) if holders else None
         covered = holders.get(main, 0)
+        mostly = visible & (seen[k] >= MOSTLY_SEEN)
+        covered_mostly = int(((owner[main] == k) & mostly).sum()) if main is not None else 0
         ious = iou[main][(owner[main] == k) & visible] if main is not None else np.zeros(0)
         rows.append({"person": k + 1, "visible": int(visible.sum()), "track": main, "covered": covered,
                      "coverage": covered / max(int(visible.sum()), 1), "tracks_holding": len(holders),
+                     "mostly_seen": int(mostly.sum()),
+                     "coverage_mostly_seen": covered_mostly / max(int(mostly.sum()), 1),
                      "mask_iou": float(ious.mean()) if len(ious) else 0.0})
     switches = sustained = 0
     for o in owner.values():
@@ -103,10 +130,12 @@ def main():
     print(f"{Path(args.scene).name}: {summary['tracks']} tracks, {summary['identity_switches']} identity switches "
           f"({summary['sustained_switches']} held for {SUSTAINED}+ frames)")
     print(f"{'person':>6} {'visible':>7} {'detected':>8} {'track':>5} {'covered':>7} {'coverage':>8} {'tracks':>6} "
-          f"{'mask IoU':>8}")
+          f"{'mask IoU':>8} {'mostly seen':>11} {'coverage there':>14}")
     for r in rows:
         print(f"{r['person']:>6} {r['visible']:>7} {r['detected']:>8} {str(r['track']):>5} {r['covered']:>7} "
-              f"{r['coverage']:>8.1%} {r['tracks_holding']:>6} {r['mask_iou']:>8.3f}")
+              f"{r['coverage']:>8.1%} {r['tracks_holding']:>6} {r['mask_iou']:>8.3f} {r['mostly_seen']:>11} "
+              f"{r['coverage_mostly_seen']:>14.1%}")
+    print(f"(mostly seen: at least {MOSTLY_SEEN:.0%} of the person's joints show in the rendered mask)")
 
 
 if __name__ == "__main__":
