@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from tram_engine.people.detect import COCO_IN_BLAZEPOSE, Detection, close_to, found_already, mask_inside, same_person
+from tram_engine.people.detect import (COCO_IN_BLAZEPOSE, Detection, close_to, found_already, mask_inside, on_hidden)
 from tram_engine.people.finders import NanoDetFinder, PersonBox, RoiPose, nms, roi_from_keypoints
 from tram_engine.people.landmark_graph import LandmarkOutput
 from tram_engine.people.lite import choose_finder
@@ -225,17 +225,20 @@ def test_a_pose_on_part_of_another_body_is_a_duplicate():
     # a smaller person behind him shows beside him: most of her mask is her own
     behind = _masked(_detection_of(coco_person(hips=(200, 140), torso=25)), (185, 80, 215, 190))
     assert not mask_inside(behind, pose)
+    # a second reading of his whole body is no part of it
+    again = _masked(_detection_of(coco_person(hips=(162, 152), torso=42)), walker.box)
+    assert not mask_inside(again, pose)
 
 
-def test_a_finders_box_replaces_only_the_prediction_of_the_same_person():
-    from tram_engine.people.boxes import box_iou
-
-    predicted = coco_person(hips=(100, 200), torso=40)
-    assert same_person(predicted, coco_person(hips=(103, 201), torso=40))
-    # someone nearer the camera, in front of the tracked person: their boxes overlap, their keypoints do not
-    in_front = coco_person(hips=(115, 230), torso=60)
-    assert box_iou(predicted.box, in_front.box)[0, 0] > 0.3
-    assert not same_person(predicted, in_front)
+def test_a_pose_of_the_grey_silhouette_is_not_a_person():
+    """With a crouching player painted out, the model took his grey silhouette for a person: its mask
+    lay mostly on the grey. A person behind him shows beside the grey."""
+    hidden = np.zeros((240, 320), bool)
+    hidden[60:200, 120:180] = True
+    silhouette = _masked(_detection_of(coco_person(hips=(150, 140), torso=35)), (110, 50, 190, 210))
+    assert on_hidden(silhouette, hidden)
+    behind = _masked(_detection_of(coco_person(hips=(195, 130), torso=30)), (170, 60, 220, 200))
+    assert not on_hidden(behind, hidden)
 
 
 def test_the_camera_mask_covers_the_box_of_a_person_no_pose_describes(tmp_path, monkeypatch):

@@ -82,10 +82,13 @@ def found_already(person, dets: list[Detection]) -> bool:
     return False
 
 
-def mask_inside(pose: Detection, other: Detection, share: float = 0.6) -> bool:
-    """Most of `pose`'s mask lies on `other`'s: it describes part of that body (a person behind
-    another shows where the other does not)."""
+def mask_inside(pose: Detection, other: Detection, share: float = 0.6, smaller: float = 0.75) -> bool:
+    """`pose` is smaller than `other` (box height) and most of its mask lies on `other`'s: it describes
+    part of that body (a person behind another shows where the other does not). A pose as large is
+    a second reading of the body, which the tracker may prefer (the ROI model on a crouching player)."""
     if pose.mask is None or other.mask is None:
+        return False
+    if pose.box[3] - pose.box[1] > smaller * (other.box[3] - other.box[1]):
         return False
     H, W = pose.mask.shape
     x1, y1, x2, y2 = np.clip(np.round(pose.box).astype(int), 0, [W, H, W, H])
@@ -95,12 +98,13 @@ def mask_inside(pose: Detection, other: Detection, share: float = 0.6) -> bool:
     return float((mine & (other.mask[y1:y2, x1:x2] > MASK_THRESHOLD)).sum()) > share * float(mine.sum())
 
 
-def same_person(seed, person, reach: float = 0.15) -> bool:
-    """A track's prediction and a finder's person are one body: their COCO keypoints within `reach`
-    body heights (boxes alone: a person half behind another shares most of the other's box)."""
-    if seed.keypoints is None or person.keypoints is None:
-        return float(box_iou(seed.box, person.box)[0, 0]) > 0.3
-    return keypoint_distance(seed.keypoints, person.keypoints, seed.box[3] - seed.box[1]) < reach
+def on_hidden(pose: Detection, hidden: np.ndarray, share: float = 0.5) -> bool:
+    """Most of `pose`'s mask lies on the pixels painted grey: the model took the grey silhouette of the
+    person painted out for a person (a crouching player's, twice his own mask)."""
+    if pose.mask is None:
+        return False
+    mine = pose.mask > MASK_THRESHOLD
+    return float((mine & hidden).sum()) > share * max(float(mine.sum()), 1.0)
 
 
 def close_to(pose: Detection, seed, reach: float = 0.25) -> bool:
@@ -226,7 +230,9 @@ class MultiPoseDetector:
         if hidden is None:
             return None
         pose = self._roi_pose(rgb, roi, source, hidden)
-        return pose if pose is not None and self._describes(pose, person, dets, near_keypoints=True) else None
+        if pose is None or on_hidden(pose, hidden) or not self._describes(pose, person, dets, near_keypoints=True):
+            return None
+        return pose
 
     def _roi_pose(self, rgb, roi, source: str, hidden=None) -> Detection | None:
         self.passes["roi"] += 1
@@ -285,7 +291,8 @@ class MultiPoseDetector:
             self.passes["finder"] += 1
             people = self.finder(rgb) if found is None else found
             # A finder's box is this frame's evidence: it replaces the prediction of the same person.
-            seeds = [p for p in seeds if not any(same_person(p, q) for q in people)]
+            boxes = np.array([p.box for p in people]).reshape(-1, 4)
+            seeds = [p for p in seeds if not len(boxes) or box_iou(p.box, boxes).max() <= 0.3]
             for person in people:
                 if seeded >= self.max_seeded or found_already(person, dets):
                     continue
@@ -299,15 +306,13 @@ class MultiPoseDetector:
             if seeded >= self.max_seeded:
                 break
             box = seed.box
+            if dets and box_iou(box, np.array([d.box for d in dets])).max() > 0.3:
+                continue
             if seed.keypoints is not None and self.roi_pose is not None:
-                if found_already(seed, dets):
-                    continue
                 pose = self._roi(rgb, seed, dets, "seeded")
                 if pose is not None:
                     dets.append(pose)
                     seeded += 1
-                continue
-            if dets and box_iou(box, np.array([d.box for d in dets])).max() > 0.3:
                 continue
             cx, cy = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
             side = int(min(max(SEED_CROP_FACTOR * max(box[3] - box[1], box[2] - box[0]), MIN_CROP_PX), W, H))
