@@ -126,3 +126,36 @@ def test_feet_out_of_the_picture_do_not_vote_for_the_floor():
         people.append((joints, b.frames))
     assert floor_of_planted_feet(people, 30.0) == pytest.approx(-0.3, abs=0.02)     # the two averaged
     assert floor_of_planted_feet([(*p, s) for p, s in zip(people, seen)], 30.0) == pytest.approx(0.0, abs=0.01)
+
+
+def test_a_short_clip_gets_its_pitch_from_people_along_a_line():
+    """A street clip of five frames: four people straight ahead at 4-13 m, the camera 1.6 m up looking
+    6 deg down and taken as level. Too short to see a foot stay, and the feet lie along a line (no
+    plane's tilt across it is fixed): their slope along it gives the pitch, and the camera its height."""
+    F = 5
+    true_R = np.tile(LEVEL @ _rot_x(-6), (F, 1, 1))
+    C = np.tile([0.0, 0.0, 1.6], (F, 1))
+    spots = [(0.9, 4), (0.7, 8.5), (0.2, 9), (-0.1, 13)]
+    bodies = [_standing(k, range(F), xy, true_R, C) for k, xy in enumerate(spots)]
+    camera = CameraEstimate(R=np.tile(LEVEL, (F, 1, 1)), t=np.zeros((F, 3)), valid=np.ones(F, bool), static=True,
+                            intrinsics=np.array([800, 800, 320, 180.0]))
+    result = _compose(camera, bodies, F)
+    assert result.extra["gravity"]["used"] == "feet along a line"
+    assert np.degrees(np.arcsin(result.camera.R[0, 2, 2])) == pytest.approx(-6, abs=0.5)
+    assert result.camera.t[0, 2] == pytest.approx(1.6, abs=0.05)
+    for person in result.people:
+        assert np.abs(person.joints_world[:, [10, 11], 2].min(axis=1)).max() < 0.1
+
+
+def test_the_floor_slope_along_feet_needs_feet_spread_along_the_line():
+    from tram_engine.world.contacts import floor_slope_along_feet
+
+    def feet_at(ys, slope):
+        joints = np.ones((len(ys), 24, 3))
+        for j, above in ABOVE_SOLE.items():
+            joints[:, j] = np.column_stack([0.05 * np.sin(ys), ys, slope * ys + above])
+        return joints
+
+    up = floor_slope_along_feet(feet_at(np.linspace(4, 13, 16), 0.1))
+    assert angle_deg(up, [0, -0.1, 1.0]) < 0.5           # rises 10 cm a metre away from the camera
+    assert floor_slope_along_feet(feet_at(np.linspace(4, 5.5, 16), 0.1)) is None

@@ -191,6 +191,49 @@ def check_consistency(person: PersonTrack) -> float:
     return float(np.abs(joints - person.joints_world).max())
 
 
+def _lowest_sole_points(joints_world: np.ndarray) -> np.ndarray:
+    """(M,3): each frame's lowest sole (the foot joint less its height above the sole)."""
+    feet = list(ABOVE_SOLE)
+    offsets = np.array([ABOVE_SOLE[j] for j in feet])
+    lowest = np.argmin(joints_world[:, feet, 2] - offsets, axis=1)
+    pts = joints_world[np.arange(len(lowest)), np.array(feet)[lowest]].copy()
+    pts[:, 2] -= offsets[lowest]
+    return pts
+
+
+def floor_slope_along_feet(joints_world: np.ndarray, min_length_m: float = 2.0, threshold_m: float = 0.04,
+                           min_points: int = 12) -> np.ndarray | None:
+    """The floor's up from feet along a line (people at different distances straight ahead, one
+    walking away): the tilt along that line, none across it. A camera pitched down and taken as level
+    puts far feet above near ones (a street clip: 0.6 m below the floor at 4 m, 0.4 m above at 13 m).
+    Returns the unit up, or None where the feet span less than `min_length_m` or no line holds 30% of them."""
+    pts = _lowest_sole_points(joints_world)
+    if len(pts) < min_points:
+        return None
+    xy = pts[:, :2] - pts[:, :2].mean(axis=0)
+    _, _, vt = np.linalg.svd(xy, full_matrices=False)
+    along = vt[0]
+    s = xy @ along
+    if np.ptp(s) < min_length_m:
+        return None
+    z = pts[:, 2]
+    best, best_count = None, 0
+    for i in range(len(s)):           # a line through every pair far enough apart
+        for j in range(i + 1, len(s)):
+            if abs(s[j] - s[i]) < 0.25 * min_length_m:
+                continue
+            slope = (z[j] - z[i]) / (s[j] - s[i])
+            count = int(np.count_nonzero(np.abs(z - z[i] - slope * (s - s[i])) < threshold_m))
+            if count > best_count:
+                best, best_count = (slope, z[i] - slope * s[i]), count
+    if best is None or best_count < 0.3 * len(s):
+        return None
+    inliers = np.abs(z - best[1] - best[0] * s) < threshold_m
+    slope = np.polyfit(s[inliers], z[inliers], 1)[0]
+    up = np.array([-slope * along[0], -slope * along[1], 1.0])
+    return up / np.linalg.norm(up)
+
+
 def floor_from_feet(joints_world: np.ndarray, min_spread_m: float = 0.25, threshold_m: float = 0.04,
                     iterations: int = 300, rng=None):
     """Fit the floor plane to the lowest sole of every frame (the person walks on it).
@@ -199,11 +242,7 @@ def floor_from_feet(joints_world: np.ndarray, min_spread_m: float = 0.25, thresh
     cover enough of the floor to fix its tilt.
     """
     rng = rng or np.random.default_rng(0)
-    feet = list(ABOVE_SOLE)
-    offsets = np.array([ABOVE_SOLE[j] for j in feet])
-    lowest = np.argmin(joints_world[:, feet, 2] - offsets, axis=1)
-    pts = joints_world[np.arange(len(lowest)), np.array(feet)[lowest]].copy()
-    pts[:, 2] -= offsets[lowest]
+    pts = _lowest_sole_points(joints_world)
     if len(pts) < 20:
         return None
     spread = np.linalg.svd(pts[:, :2] - pts[:, :2].mean(0), compute_uv=False) / np.sqrt(len(pts))

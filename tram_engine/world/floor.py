@@ -64,9 +64,21 @@ def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.nd
                     float(np.median(camera_centres @ up)) - floor, len(heights))
 
 
+def lowest_soles(joints_world: np.ndarray, seen: np.ndarray | None = None):
+    """Per frame (in view, given `seen`): the lowest foot joint's position and its sole offset."""
+    ankle_toe = np.asarray(FOOT_JOINTS)
+    lowest = np.argmin(joints_world[:, ankle_toe, 2] - ABOVE_SOLE_M, axis=1)
+    rows = np.arange(len(lowest)) if seen is None else np.flatnonzero(seen)
+    return joints_world[rows, ankle_toe[lowest[rows]]], ABOVE_SOLE_M[lowest[rows]]
+
+
 def _pooled_soles(people_joints, fps: float):
-    """people_joints: (joints_world, frames) or (joints_world, frames, seen) per person."""
+    """people_joints: (joints_world, frames) or (joints_world, frames, seen) per person. The planted
+    soles of all; in a clip too short to see a foot stay (every person in fewer than MIN_PLANTED
+    frames), the lowest sole of every frame: people stand and walk on the floor."""
     picked = [planted_soles(*person[:2], fps, *person[2:]) for person in people_joints if len(person[1]) > 1]
+    if people_joints and max(len(person[1]) for person in people_joints) < MIN_PLANTED:
+        picked = [lowest_soles(person[0], *person[2:]) for person in people_joints]
     if not picked:
         return np.zeros((0, 3)), np.zeros(0)
     return np.concatenate([p[0] for p in picked]), np.concatenate([p[1] for p in picked])

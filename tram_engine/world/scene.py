@@ -18,7 +18,7 @@ from ..contract import CameraTrack, Result, Source
 from ..metrics.plausibility import slow_motion_warning
 from ..people.lite import BACKEND as PEOPLE_BACKEND
 from .compose import compose_person, floor_height_from_feet, shift_result_vertically
-from .contacts import floor_from_feet, smooth_root_and_plant
+from .contacts import floor_from_feet, floor_slope_along_feet, smooth_root_and_plant
 from .floor import choose_up, feet_in_view, floor_of_planted_feet
 from .people_scale import scale_from_people
 from .stance import planted_feet
@@ -122,6 +122,10 @@ def _choose_gravity(camera: CameraEstimate, people, feet_seen, R, C, fps: float)
         candidates.append(("feet", plane[0]))
     level = -R[:, :, 1].mean(axis=0)               # the cameras' average up (image up)
     candidates.append(("level", level / np.linalg.norm(level)))
+    if plane is None:
+        slope_up = floor_slope_along_feet(np.concatenate([p.joints_world for p in people]))
+        if slope_up is not None:
+            candidates.append(("feet along a line", slope_up))
     upright = people_up([p.joints_world for p in people])
     if upright is not None:
         candidates.append(("upright people", upright[0]))
@@ -139,6 +143,7 @@ def _choose_gravity(camera: CameraEstimate, people, feet_seen, R, C, fps: float)
     if chosen.name == "scene floor" or (chosen.name == "level" and not camera.gravity_aligned):
         return chosen, info      # the camera stage's own premise, and its own warning
     what = {"feet": "a plane through the people's feet", "level": "the camera held level",
+            "feet along a line": "the slope of the floor under the people's feet, straight ahead",
             "upright people": "the upright people"}[chosen.name]
     first = fits[0]
     if camera.gravity_aligned:
