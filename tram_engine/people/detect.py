@@ -30,6 +30,7 @@ SEED_CROP_FACTOR = 1.8       # seeded crop side, in predicted box heights
 MIN_CROP_PX = 160
 TILE_OVERLAP = 0.4
 MASK_THRESHOLD = 0.5
+SAME_PERSON_REACH = 0.3      # body heights between a finder's keypoints and a pose of the same person
 
 
 @dataclass
@@ -226,6 +227,9 @@ class MultiPoseDetector:
         # A finder's keypoints are this frame's, a prediction's are last frame's: only those are checked.
         if pose is not None and self._describes(pose, person, dets, near_keypoints=source != "finder"):
             return pose
+        if pose is not None and person.keypoints is not None and any(
+                same_body(pose, d) and close_to(d, person, SAME_PERSON_REACH) for d in dets):
+            return None         # the pose found already is this person's: nobody behind to look for
         hidden = self._hidden(dets, roi)
         if hidden is None:
             return None
