@@ -169,6 +169,8 @@ class MultiPoseDetector:
         self._tiles = square_tiles(*self.work_size)
         self._count = 0
         self.unposed: list[np.ndarray] = []    # the last frame's finder boxes that no pose describes
+        k = max(1, int(round(0.01 * self.work_size[0])))     # the people painted out reach 1% of the width further
+        self._hide_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
         self.passes = {"full": 0, "finder": 0, "roi": 0, "seeded": 0, "scan": 0}
 
     def close(self):
@@ -256,7 +258,7 @@ class MultiPoseDetector:
         return not near_keypoints or person.keypoints is None or close_to(pose, person)
 
     def _hidden(self, dets: list[Detection], roi) -> np.ndarray | None:
-        """The masks of the poses found whose box reaches into the ROI, dilated by 1% of the width."""
+        """The masks of the poses found whose box reaches into the ROI, dilated."""
         centre, side, _ = roi
         reach = np.array([*(centre - side / 2), *(centre + side / 2)])
         near = [d for d in dets if d.mask is not None and box_iou(reach, d.box)[0, 0] > 0]
@@ -265,8 +267,7 @@ class MultiPoseDetector:
         cover = np.zeros(near[0].mask.shape, np.uint8)
         for d in near:
             cover |= (d.mask > MASK_THRESHOLD).astype(np.uint8)
-        k = max(1, int(round(0.01 * self.work_size[0])))
-        return cv2.dilate(cover, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))) > 0
+        return cv2.dilate(cover, self._hide_kernel) > 0
 
     def finds(self, index: int) -> bool:
         """Whether the finder runs on the index-th frame (from 0) handed to `detect`."""

@@ -196,8 +196,8 @@ class RoiPose:
         first (people already found, so that the model looks at the one behind them)."""
         H, W = rgb.shape[:2]
         to_image = self._roi_to_image(*roi)
-        warp = dict(flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT)
-        crop = cv2.warpAffine(rgb, to_image, (self.SIZE, self.SIZE), **warp)
+        crop = cv2.warpAffine(rgb, to_image, (self.SIZE, self.SIZE), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT)
         if hidden is not None:
             cover = cv2.warpAffine(hidden.astype(np.uint8), to_image, (self.SIZE, self.SIZE),
                                    flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT)

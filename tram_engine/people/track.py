@@ -259,7 +259,6 @@ class Tracker:
                 a.appearance = b.appearance if a.appearance is None else 0.5 * (a.appearance + b.appearance)
         return out
 
-
     def _continuation_cost(self, a: _Track, b: _Track) -> float:
         """How well `b` continues `a` (INFEASIBLE: not at all). `b` starts where `a`, lost, would be found
         again: by place, size and colour; or, where `a` is back where `b` ends, by place and size alone

@@ -191,14 +191,19 @@ def check_consistency(person: PersonTrack) -> float:
     return float(np.abs(joints - person.joints_world).max())
 
 
-def _lowest_sole_points(joints_world: np.ndarray) -> np.ndarray:
-    """(M,3): each frame's lowest sole (the foot joint less its height above the sole)."""
-    feet = list(ABOVE_SOLE)
+def lowest_soles(joints_world: np.ndarray):
+    """Per frame, the foot joint (ankle or toe) whose sole is lowest: (its joint index (M,), its
+    position (M,3), its height above the sole (M,))."""
+    feet = np.array(list(ABOVE_SOLE))
     offsets = np.array([ABOVE_SOLE[j] for j in feet])
     lowest = np.argmin(joints_world[:, feet, 2] - offsets, axis=1)
-    pts = joints_world[np.arange(len(lowest)), np.array(feet)[lowest]].copy()
-    pts[:, 2] -= offsets[lowest]
-    return pts
+    return feet[lowest], joints_world[np.arange(len(lowest)), feet[lowest]], offsets[lowest]
+
+
+def _lowest_sole_points(joints_world: np.ndarray) -> np.ndarray:
+    """(M,3): each frame's lowest sole point."""
+    _, position, offset = lowest_soles(joints_world)
+    return position - np.outer(offset, [0.0, 0.0, 1.0])
 
 
 def floor_slope_along_feet(joints_world: np.ndarray, min_length_m: float = 2.0, threshold_m: float = 0.04,

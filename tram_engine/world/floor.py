@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..conventions import in_picture
-from .contacts import CONTACT_SPEED_MPS, SIDES, foot_speeds
-from .people_scale import ABOVE_SOLE_M, FOOT_JOINTS
+from .contacts import CONTACT_SPEED_MPS, SIDES, foot_speeds, lowest_soles
+from .people_scale import FOOT_JOINTS
 
 ON_FLOOR_M = 0.10            # a planted sole this close to the floor is on it
 MIN_PLANTED = 10             # fewer planted frames than this cannot judge a floor
@@ -45,14 +45,12 @@ def feet_in_view(joints_cam: np.ndarray, intrinsics, width: int, height: int, ma
 def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen: np.ndarray | None = None):
     """Per frame where the lowest foot is slow (and, given `seen`, in view): (foot joint positions
     (K,3), their sole offsets (K,))."""
-    ankle_toe = np.asarray(FOOT_JOINTS)
-    heights = joints_world[:, ankle_toe, 2] - ABOVE_SOLE_M
-    lowest = np.argmin(heights, axis=1)
+    joint, position, offset = lowest_soles(joints_world)
     speeds = foot_speeds(joints_world, frames, fps)        # (M,2): left (ankle, toe), right
-    side = np.isin(ankle_toe[lowest], SIDES[1]).astype(int)
-    slow = speeds[np.arange(len(lowest)), side] < CONTACT_SPEED_MPS
+    side = np.isin(joint, SIDES[1]).astype(int)
+    slow = speeds[np.arange(len(joint)), side] < CONTACT_SPEED_MPS
     rows = np.flatnonzero(slow if seen is None else slow & seen)
-    return joints_world[rows, ankle_toe[lowest[rows]]], ABOVE_SOLE_M[lowest[rows]]
+    return position[rows], offset[rows]
 
 
 def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.ndarray,
@@ -64,12 +62,10 @@ def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.nd
                     float(np.median(camera_centres @ up)) - floor, len(heights))
 
 
-def lowest_soles(joints_world: np.ndarray, seen: np.ndarray | None = None):
-    """Per frame (in view, given `seen`): the lowest foot joint's position and its sole offset."""
-    ankle_toe = np.asarray(FOOT_JOINTS)
-    lowest = np.argmin(joints_world[:, ankle_toe, 2] - ABOVE_SOLE_M, axis=1)
-    rows = np.arange(len(lowest)) if seen is None else np.flatnonzero(seen)
-    return joints_world[rows, ankle_toe[lowest[rows]]], ABOVE_SOLE_M[lowest[rows]]
+def _every_lowest_sole(joints_world: np.ndarray, seen: np.ndarray | None = None):
+    """Every frame's (in view, given `seen`) lowest foot joint position and its sole offset."""
+    _, position, offset = lowest_soles(joints_world)
+    return (position, offset) if seen is None else (position[seen], offset[seen])
 
 
 def _pooled_soles(people_joints, fps: float):
@@ -78,7 +74,7 @@ def _pooled_soles(people_joints, fps: float):
     frames), the lowest sole of every frame: people stand and walk on the floor."""
     picked = [planted_soles(*person[:2], fps, *person[2:]) for person in people_joints if len(person[1]) > 1]
     if people_joints and max(len(person[1]) for person in people_joints) < MIN_PLANTED:
-        picked = [lowest_soles(person[0], *person[2:]) for person in people_joints]
+        picked = [_every_lowest_sole(person[0], *person[2:]) for person in people_joints]
     if not picked:
         return np.zeros((0, 3)), np.zeros(0)
     return np.concatenate([p[0] for p in picked]), np.concatenate([p[1] for p in picked])

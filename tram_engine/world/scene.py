@@ -116,14 +116,15 @@ def _choose_gravity(camera: CameraEstimate, people, feet_seen, R, C, fps: float)
     the scene's floor plane, a plane through the feet, the camera held level and the upright people.
     Returns (the chosen fit or None, diagnostics with their warnings)."""
     candidates = [("scene floor", UP)] if camera.gravity_aligned else []
+    everyone = np.concatenate([p.joints_world for p in people])
     # Feet along a line (one person walking straight) fit planes of any tilt about that line.
-    plane = floor_from_feet(np.concatenate([p.joints_world for p in people]), min_spread_m=FEET_PLANE_SPREAD_M)
+    plane = floor_from_feet(everyone, min_spread_m=FEET_PLANE_SPREAD_M)
     if plane is not None:
         candidates.append(("feet", plane[0]))
     level = -R[:, :, 1].mean(axis=0)               # the cameras' average up (image up)
     candidates.append(("level", level / np.linalg.norm(level)))
     if plane is None:
-        slope_up = floor_slope_along_feet(np.concatenate([p.joints_world for p in people]))
+        slope_up = floor_slope_along_feet(everyone)
         if slope_up is not None:
             candidates.append(("feet along a line", slope_up))
     upright = people_up([p.joints_world for p in people])
