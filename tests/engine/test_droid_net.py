@@ -170,7 +170,7 @@ def test_update_operator_shapes_ranges_and_per_source_aggregation():
 
 
 def test_load_droid_reads_the_file_and_names_it_when_missing(tmp_path):
-    from tram_engine.camera.droid.slam import load_droid
+    from tram_engine.camera.droid.stage import load_droid
 
     state = state_dict_from_manifest("droid")
     path = write_checkpoint(tmp_path / "droid.pth", state, None)

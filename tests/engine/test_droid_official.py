@@ -17,7 +17,7 @@ import pytest
 import torch
 from helpers.droid import constant_flow_net
 
-from tram_engine.camera.droid import ba, lie, projective, slam
+from tram_engine.camera.droid import ba, lie, projective, slam, stage
 from tram_engine.camera.droid.net import DroidNet, convex_upsample
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -224,16 +224,16 @@ def test_masks_are_resampled_by_antialiased_bilinear_and_rounded_half_to_even():
     mask[20:70, 40:100] = 1
     for size in ((41, 72), (5, 9)):
         interp = _aa_bilinear(90, size[0]) @ mask @ _aa_bilinear(160, size[1]).T
-        got = slam.resample_mask(mask, size)
+        got = stage.resample_mask(mask, size)
         clear = np.abs(interp - 0.5) > 1e-6
         assert clear.mean() > 0.95
         np.testing.assert_array_equal(got[clear], np.round(interp[clear]) > 0)
     # 8 -> 4 columns: taps 1..4 weigh 1/8, 3/8, 3/8, 1/8, so a person on columns 1 and 2 is exactly half
     half = np.zeros((3, 8), np.uint8)
     half[:, 1:3] = 1
-    assert not slam.resample_mask(half, (3, 4))[:, 1].any()
+    assert not stage.resample_mask(half, (3, 4))[:, 1].any()
     half[:, 3] = 1
-    assert slam.resample_mask(half, (3, 4))[:, 1].all()
+    assert stage.resample_mask(half, (3, 4))[:, 1].all()
 
 
 # 7 ---------------------------------------------------------------------------------------------

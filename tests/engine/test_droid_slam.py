@@ -21,7 +21,7 @@ from helpers.droid import constant_flow_net
 from conftest import shared_data
 
 from tram_engine.camera.base import CameraEstimate
-from tram_engine.camera.droid import lie, slam
+from tram_engine.camera.droid import lie, slam, stage
 from tram_engine.camera.droid.net import DroidNet
 
 AREA = 64 * 128
@@ -44,10 +44,10 @@ def _tiny(preset):
 
 
 def test_slam_size_rule():
-    assert slam.slam_size(1080, 1920)[2:] == (328, 584)
-    assert slam.slam_size(360, 640)[2:] == (328, 584)
-    assert slam.slam_size(480, 640)[2:] == (384, 512)
-    h1, w1, H, W = slam.slam_size(1000, 700)
+    assert stage.slam_size(1080, 1920)[2:] == (328, 584)
+    assert stage.slam_size(360, 640)[2:] == (328, 584)
+    assert stage.slam_size(480, 640)[2:] == (384, 512)
+    h1, w1, H, W = stage.slam_size(1000, 700)
     assert (H % 8, W % 8) == (0, 0) and h1 - H < 8 and w1 - W < 8 and H > W
 
 
@@ -55,7 +55,7 @@ def test_prepare_blacks_out_person_pixels_and_marks_person_cells():
     frame = np.full((180, 320, 3), 200, np.uint8)
     mask = np.zeros((180, 320), np.uint8)
     mask[:, :160] = 1                               # left half is a person
-    images, cells, (H0, W0, h1, w1, H, W) = slam.prepare([frame], [mask], AREA)
+    images, cells, (H0, W0, h1, w1, H, W) = stage.prepare([frame], [mask], AREA)
     assert images.shape == (1, 3, H, W) and cells.shape == (1, H // 8, W // 8)
     left = images[0, :, :, : W // 2 - 1]
     right = images[0, :, :, W // 2 + 1:]
@@ -74,7 +74,7 @@ def test_mask_weights_zeroes_only_source_person_cells():
 
 def test_static_clip_gives_identity_poses_without_slam():
     gt, frames, masks = _tiny("static")
-    est = slam.estimate(frames, masks, net=constant_flow_net(0.0), options=slam.SlamOptions(area=AREA), start=5)
+    est = stage.estimate(frames, masks, net=constant_flow_net(0.0), options=slam.SlamOptions(area=AREA), start=5)
     assert isinstance(est, CameraEstimate) and est.static
     assert est.R.shape == (48, 3, 3) and np.allclose(est.R, np.eye(3)) and np.allclose(est.t, 0)
     assert est.focal_source == "default" and est.intrinsics[0] == 320 and est.keyframes == [5]
@@ -85,7 +85,7 @@ def test_moving_clip_every_frame_gets_a_pose_and_person_cells_carry_no_weight():
     n = 10
     net = constant_flow_net(3.0)
     options = slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1))
-    images, cells, _ = slam.prepare(frames[:n], masks[:n], AREA)
+    images, cells, _ = stage.prepare(frames[:n], masks[:n], AREA)
     assert cells.any()
     K8 = torch.tensor([288.0, 288.0, 160.0, 90.0]) * 0.4 / 8
     run, poses = slam.run_slam(net, images, cells, K8, options)
@@ -105,7 +105,7 @@ def test_moving_clip_every_frame_gets_a_pose_and_person_cells_carry_no_weight():
 def test_focal_search_and_estimate_outputs():
     gt, frames, masks = _tiny("walk-along")
     n = 12
-    est = slam.estimate(frames[:n], masks[:n], net=constant_flow_net(3.0),
+    est = stage.estimate(frames[:n], masks[:n], net=constant_flow_net(3.0),
                         options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)), start=100)
     assert not est.static and est.R.shape == (n, 3, 3) and est.t.shape == (n, 3)
     assert np.allclose(est.R @ est.R.transpose(0, 2, 1), np.eye(3), atol=1e-5)
@@ -146,7 +146,7 @@ def test_focal_search_and_estimate_outputs():
             self.calls.append((stage, done, total, message))
 
     record = Record()
-    known = slam.estimate(frames[:n], masks[:n], net=constant_flow_net(3.0), focal=400.0, reporter=record,
+    known = stage.estimate(frames[:n], masks[:n], net=constant_flow_net(3.0), focal=400.0, reporter=record,
                           options=slam.SlamOptions(area=AREA, warmup=4, backend_steps=(1, 1)))
     assert known.focal_source == "user" and known.stats["focal_search"] == {} and known.intrinsics[0] == 400.0
     assert [c[1] for c in record.calls if c[3].startswith("tracking")] == list(range(1, n + 1))

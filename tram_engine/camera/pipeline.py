@@ -22,7 +22,7 @@ def estimate_camera(frames, masks=None, intrinsics=None, focal=None, depth_maps=
         raise ValueError(f"unknown camera backend {backend!r} (available: {', '.join(BACKENDS)})")
     if backend == "paper":
         from .droid.slam import SlamOptions
-        from .droid.slam import estimate as droid_estimate
+        from .droid.stage import estimate as droid_estimate
 
         if masks is not None:
             masks = list(masks)

@@ -5,7 +5,7 @@ against the SLAM keyframe depths (the camera pipeline's apply_depth_scale)."""
 from __future__ import annotations
 
 from ..camera.base import CameraEstimate
-from ..camera.droid.slam import slam_size
+from ..camera.droid.stage import slam_size
 from ..camera.pipeline import apply_depth_scale
 from .base import DepthBackend, keyframe_depth_maps
 
