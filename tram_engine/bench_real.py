@@ -145,6 +145,7 @@ CLIP_COLUMNS = [
     ("fx", lambda r, c, p: c.get("fx"), "{:.0f}"), ("fy", lambda r, c, p: c.get("fy"), "{:.0f}"),
     ("hfov", lambda r, c, p: c.get("hfov_deg"), "{:.0f}"),
     ("fov_long", lambda r, c, p: c.get("fov_long_deg"), "{:.0f}"),
+    ("lens", lambda r, c, p: "telephoto" if c.get("telephoto") else None, "{}"),
     ("cam_h_m", lambda r, c, p: c.get("height_m"), "{:.2f}"),
     ("pitch", lambda r, c, p: c.get("pitch_deg"), "{:.0f}"),
     ("scale", lambda r, c, p: c.get("scale"), "{:.3g}"), ("scale_src", lambda r, c, p: c.get("scale_source"), "{}"),
@@ -152,7 +153,7 @@ CLIP_COLUMNS = [
     ("warn", lambda r, c, p: len(r.numbers.get("warnings", [])), "{}"),
 ]
 CAMERA_ONLY = {"frames", "s", "fps", "people", "cam", "reg", "path_m", "cam_v50", "cam_v95", "fx", "fy", "hfov",
-               "fov_long", "cam_h_m", "pitch", "scale", "scale_src", "cue_spread", "warn"}
+               "fov_long", "lens", "cam_h_m", "pitch", "scale", "scale_src", "cue_spread", "warn"}
 
 
 def format_table(runs: list[ClipRun]) -> str:

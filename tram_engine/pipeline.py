@@ -244,10 +244,17 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
 
 def _say_what_is_implausible(result: Result, keypoints: dict) -> None:
     """Every number the real-footage checks find implausible becomes a specific warning, unless a
-    warning already covers it; the verdict goes into the result's extra."""
+    warning already covers it, and a measured telephoto lens is said; the verdict goes into the
+    result's extra."""
     from .metrics.plausibility import evaluate
 
-    _, verdict = evaluate(result, keypoints)
+    numbers, verdict = evaluate(result, keypoints)
+    cam = numbers["camera"]
+    if cam.get("telephoto"):
+        narrow, wide = cam["fov_long_consistent_deg"]
+        result.warnings.append(f"a telephoto lens: the camera's motion measures {cam['fov_long_deg']:.0f} degrees "
+                               f"across the picture's long side ({narrow:.0f}-{wide:.0f} fit as well), narrower than "
+                               "any phone's main lens (a zoom or a broadcast lens)")
     for finding in verdict.silent:
         result.warnings.append(f"implausible {finding.check} ({finding.subject}): {finding.value:.3g}, "
                                f"plausible {finding.bound}")

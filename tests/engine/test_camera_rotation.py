@@ -45,8 +45,23 @@ def test_a_panning_camera_is_rotation_dominant_and_its_rotations_and_focal_come_
     assert measured.all()
     assert max(_angle_deg(fixed[k], rotations[k]) for k in range(30)) < 0.1     # camera-to-world vs world-to-camera
     assert np.abs(zoom - 1).max() < 0.005
-    f = focal_from_homographies([p.H for p in motion.pairs], (W, H))
-    assert f == pytest.approx(F, rel=0.02)
+    fit = focal_from_homographies([p.H for p in motion.pairs], (W, H))
+    assert fit.focal == pytest.approx(F, rel=0.02)
+    assert fit.low <= F <= fit.high and fit.high / fit.low < 1.5 and not (fit.low_open or fit.high_open)
+
+
+def test_a_telephoto_pan_is_measured_below_twenty_degrees(texture):
+    """A long lens (14 degrees across) turning: the old search stopped at 20 degrees and gave up."""
+    focal = 2500.0
+    K_long = np.array([[focal, 0, W / 2], [0, focal, H / 2], [0, 0, 1.0]])
+    frames = [cv2.warpPerspective(texture, K_long @ axis_angle_to_matrix(np.array([0.0008 * k, 0.0025 * k, 0.0004 * k]))
+                                  @ np.linalg.inv(np.array([[focal, 0, 1000], [0, focal, 600], [0, 0, 1.0]])), (W, H))
+              for k in range(30)]
+    motion = analyse(frames, None, list(range(0, 30, 5)))
+    assert motion.label == "rotation"
+    fit = focal_from_homographies([p.H for p in motion.pairs], (W, H))
+    assert fit is not None and fit.focal == pytest.approx(focal, rel=0.05)
+    assert fit.low <= focal <= fit.high
 
 
 def test_a_translating_camera_with_depth_is_general_motion(texture):

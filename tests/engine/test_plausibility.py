@@ -165,6 +165,21 @@ def test_a_user_focal_is_not_judged_by_the_field_of_view():
     assert _names(result) == []
 
 
+def test_a_telephoto_lens_the_camera_measured_passes_and_a_loose_one_does_not():
+    result = _break(BREAKERS["field_of_view"])        # 3000 px: 24 degrees across 1280 px
+    result.camera.focal_source = "estimated:rotation"
+    result.extra["camera_stats"] = {"focal_consistent_px": [2700.0, 3300.0], "focal_consistent_open": [False, False]}
+    cam = measure(result)["camera"]
+    assert cam["telephoto"] and cam["fov_long_consistent_deg"][1] == pytest.approx(26.6, abs=0.1)
+    assert _names(result) == []
+    # The motion fits a phone's lens as well (1500 px, 46 degrees): the narrow lens is not measured.
+    result.extra["camera_stats"]["focal_consistent_px"] = [1500.0, 3300.0]
+    assert not measure(result)["camera"]["telephoto"] and _names(result) == ["field_of_view"]
+    # ... nor where the widest lens the search tried still fits.
+    result.extra["camera_stats"] = {"focal_consistent_px": [2700.0, 3300.0], "focal_consistent_open": [True, False]}
+    assert _names(result) == ["field_of_view"]
+
+
 def test_a_static_camera_is_not_judged_by_speed_or_registration():
     result = _break(BREAKERS["camera_speed"])
     result.camera.static = True

@@ -107,6 +107,8 @@ def estimate(frames, masks=None, intrinsics=None, focal=None, options: LiteOptio
         if motion is not None and motion.label == "rotation":
             est = _rotation_estimate(grays, small_masks, K0 * scale, search, focal_source, motion, kf, reporter)
             est.intrinsics = est.intrinsics / scale
+            if "focal_consistent_px" in est.stats:
+                est.stats["focal_consistent_px"] = [f / scale for f in est.stats["focal_consistent_px"]]
             est.start, est.image_size = start, (W0, H0)
             est.stats.update(seconds_total=time.perf_counter() - t0, process_scale=scale, overlay_share=overlay_share,
                              focal_px=float(est.intrinsics[0]))
@@ -382,17 +384,19 @@ def _rotation_estimate(grays, masks, K_small, search: bool, focal_source: str, m
     the focal from the same homographies when it is not given (processing pixels)."""
     n = len(grays)
     h, w = grays[0].shape
-    warnings = []
+    warnings, consistent = [], {}
     if search:
-        f = focal_from_homographies([p.H for p in motion.pairs], (w, h))
-        if f is None:
+        fit = focal_from_homographies([p.H for p in motion.pairs], (w, h))
+        if fit is None:
             warnings.append("the camera turns too little to measure its focal length: TRAM's default "
                             f"(max(W, H), a {np.degrees(2 * np.arctan(0.5 * w / K_small[0])):.0f} deg field of view) "
                             "is used; give --focal if you know it")
             focal_source = "default"
         else:
-            K_small = np.array([f, f, w / 2.0, h / 2.0])
+            K_small = np.array([fit.focal, fit.focal, w / 2.0, h / 2.0])
             focal_source = "estimated:rotation"
+            consistent = {"focal_consistent_px": [fit.low, fit.high],
+                          "focal_consistent_open": [fit.low_open, fit.high_open]}
     K = np.array([[K_small[0], 0, K_small[2]], [0, K_small[1], K_small[3]], [0, 0, 1.0]])
     fixed, zoomed, zoom, measured = chain_rotations(grays, masks, K, keyframes, reporter)
     zoom_ratio = float(zoom.max() / zoom.min())
@@ -409,7 +413,8 @@ def _rotation_estimate(grays, masks, K_small, search: bool, focal_source: str, m
                          valid=measured, focal_source=focal_source, keyframes=[0], warnings=warnings)
     est.stats = {"motion_class": "rotation+zoom" if zooming else "rotation", "frames": n,
                  "rotation_share": motion.rotation_share, "parallax_px": motion.median_parallax_px,
-                 "zoom_ratio": zoom_ratio, "focal_ratio_per_frame": zoom.tolist() if zooming else None}
+                 "zoom_ratio": zoom_ratio, "focal_ratio_per_frame": zoom.tolist() if zooming else None,
+                 **consistent}
     reporter.progress("camera", n, n, "rotation")
     return est
 

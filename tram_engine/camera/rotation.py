@@ -20,7 +20,10 @@ PARALLAX_RATIO = 0.05         # off-homography residual over track motion: trans
 SPAN = 2                      # pairs two keyframes apart: twice the baseline, so rotation and translation separate
 MIN_MOTION_PX = 3.0           # a pair whose tracks moved less (at 640 px) says nothing about parallax
 ZOOM_FACTOR = 1.15            # a focal change larger than this over the clip is a zoom (a handheld step reads 1.09)
-FOV_RANGE_DEG = (20.0, 120.0)  # where the focal search looks (horizontal)
+# Where the focal search looks (horizontal). Down to 5 degrees: a broadcast camera on a rugby match
+# fitted best below the old 20 and fell back to a 53 degree default, four times too wide.
+FOV_RANGE_DEG = (5.0, 120.0)
+ROTATION_FOCAL_TOLERANCE = 0.25   # a focal whose median residual is this much above the least still fits
 MIN_TRACKS = 20
 PERCENTILE = 80               # a near object over a fifth of the background still counts as parallax
 
@@ -117,26 +120,49 @@ def nearest_rotation(M: np.ndarray) -> np.ndarray:
     return R if np.linalg.det(R) > 0 else U @ np.diag([1, 1, -1]) @ Vt
 
 
-def focal_from_homographies(Hs, size, fov_range=FOV_RANGE_DEG) -> float | None:
-    """The focal (pixels, fx = fy) that makes every K^-1 H K most nearly a rotation, searched over the
-    horizontal field of view range; None when the rotations are too small to tell."""
+@dataclass
+class FocalFit:
+    """The focal (pixels) that makes the homographies most nearly rotations, and the focals around it
+    that do within ROTATION_FOCAL_TOLERANCE as well (its uncertainty); low_open / high_open: the
+    search's shortest / longest focal still fits, so the lens could be wider / longer still."""
+    focal: float
+    low: float
+    high: float
+    low_open: bool = False
+    high_open: bool = False
+
+
+def focal_from_homographies(Hs, size, fov_range=FOV_RANGE_DEG) -> FocalFit | None:
+    """The focal (fx = fy) that makes every K^-1 H K most nearly a rotation, searched over the
+    horizontal field of view range; None when the rotations are too small to tell or the best focal
+    lies outside the range."""
     w = size[0]
     Hs = [H for H in Hs if rotation_angle(H, _K(w, size)) > np.radians(0.5)]
     if len(Hs) < 2:
         return None
     lo, hi = (0.5 * w / np.tan(np.radians(d) / 2) for d in (fov_range[1], fov_range[0]))
-    grid = np.geomspace(lo, hi, 120)
-    cost = np.array([np.median([rotation_residual(H, _K(f, size)) for H in Hs]) for f in grid])
-    k = int(np.argmin(cost))
+    grid = np.geomspace(lo, hi, 160)
+
+    def cost(f):
+        return np.median([rotation_residual(H, _K(f, size)) for H in Hs])
+
+    costs = np.array([cost(f) for f in grid])
+    k = int(np.argmin(costs))
     if k in (0, len(grid) - 1):
-        return None                     # the best focal lies outside the plausible range
-    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+        return None
+    a, b = grid[k - 1], grid[k + 1]
     for _ in range(30):                 # golden-section refinement between the grid neighbours
         m1, m2 = a + 0.382 * (b - a), a + 0.618 * (b - a)
-        c1 = np.median([rotation_residual(H, _K(m1, size)) for H in Hs])
-        c2 = np.median([rotation_residual(H, _K(m2, size)) for H in Hs])
-        a, b = (a, m2) if c1 < c2 else (m1, b)
-    return float(0.5 * (a + b))
+        a, b = (a, m2) if cost(m1) < cost(m2) else (m1, b)
+    # The focals around the best whose residual stays within the tolerance of the least one, and at
+    # least the grid step either side (noiseless homographies fit one focal alone).
+    fits = costs <= (1 + ROTATION_FOCAL_TOLERANCE) * costs[k]
+    i, j = k - 1, k + 1
+    while i > 0 and fits[i - 1]:
+        i -= 1
+    while j < len(grid) - 1 and fits[j + 1]:
+        j += 1
+    return FocalFit(float(0.5 * (a + b)), float(grid[i]), float(grid[j]), i == 0, j == len(grid) - 1)
 
 
 def rotation_angle(H: np.ndarray, K: np.ndarray) -> float:

@@ -209,8 +209,13 @@ def camera_motion_class(result) -> str:
     return str(stats.get("motion_class", "moving"))
 
 
+def _fov_deg(size_px: float, focal: float) -> float:
+    return float(np.degrees(2 * np.arctan(0.5 * size_px / focal)))
+
+
 def measure_camera(result) -> dict:
     s, c = result.source, result.camera
+    stats = result.extra.get("camera_stats", {}) if isinstance(result.extra, dict) else {}
     fps = s.clock_fps
     fx, fy = float(c.intrinsics[0]), float(c.intrinsics[1])
     forward = c.R[:, :, 2]                    # the optical axis (OpenCV z) in the world
@@ -223,6 +228,12 @@ def measure_camera(result) -> dict:
            "height_m": float(np.median(c.t[:, 2])),
            "pitch_deg": float(np.degrees(np.median(np.arcsin(np.clip(forward[:, 2], -1, 1))))),
            "scale": float(c.scale), "scale_source": c.scale_source, "focal_source": c.focal_source}
+    span, open_ends = stats.get("focal_consistent_px"), stats.get("focal_consistent_open") or (False, False)
+    if span and min(span) > 0 and str(c.focal_source).startswith("estimated"):
+        long_side = max(s.width, s.height)
+        out["fov_long_consistent_deg"] = [_fov_deg(long_side, span[1]), _fov_deg(long_side, span[0])]
+        # Measured, not assumed: every focal the camera's motion fits is narrower than a phone's lens.
+        out["telephoto"] = not open_ends[0] and out["fov_long_consistent_deg"][1] < LIMITS.fov_long_deg[0]
     out["speed_median_mps"], out["speed_p95_mps"] = _percentiles(
         windowed_speed(c.t, np.arange(len(c.t)), fps)) if len(c.t) > 1 else (None, None)
     cues = scale_cues(result)
@@ -264,7 +275,7 @@ class Limits:
     camera_speed_p95_mps: float = 4.0       # a handheld camera carried by someone running
     fx_over_fy_tolerance: float = 0.02      # square pixels
     fov_long_deg: tuple = (35.0, 100.0)     # across the long side: phone main lenses to action cameras;
-                                            # telephoto is the user's to say (--focal)
+                                            # narrower where the user says so or the camera's motion measures it
     contact_within_10cm: float = 0.8        # share of planted-foot frames with the sole within 10 cm of the floor
     contact_share: float = 0.2              # walking or standing people plant a foot this often
     walking_speed_mps: float = 2.0          # above this median root speed a person runs (or flies): not judged
@@ -361,7 +372,8 @@ def judge(numbers: dict, limits: Limits = LIMITS) -> Verdict:
     check("square_pixels", "camera", ratio, abs(ratio - 1) <= limits.fx_over_fy_tolerance,
           f"within {limits.fx_over_fy_tolerance:.0%} of 1")
     fov = cam.get("fov_long_deg")
-    if cam.get("focal_source") != "user":     # a focal the user gave is theirs to know (telephoto)
+    # A focal the user gave is theirs to know; a telephoto lens the camera's motion measured is one.
+    if cam.get("focal_source") != "user" and not cam.get("telephoto"):
         lo, hi = limits.fov_long_deg
         check("field_of_view", "camera", fov, fov is None or lo <= fov <= hi, f"{lo:g}-{hi:g} deg")
     spread = cam.get("scale_spread")
