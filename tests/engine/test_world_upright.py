@@ -11,6 +11,7 @@ from tram_engine.camera.base import CameraEstimate
 from tram_engine.pipeline import ReconstructOptions
 from tram_engine.world.scene import compose_world
 from tram_engine.skeleton import ABOVE_SOLE, forward_kinematics, template_rest_joints
+from tram_engine.world.contacts import check_consistency
 from tram_engine.world.floor import feet_in_view, floor_of_planted_feet
 from tram_engine.world.upright import MIN_UPRIGHT_FRAMES, angle_deg, people_up, upright_axes
 
@@ -24,23 +25,23 @@ def _rot_x(deg):
     return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
 
 
-def _standing(track_id, frames, xy, cam_R, cam_C, bend_deg=0.0):
-    """A person standing still at world xy on the floor z = 0, seen by cameras (camera-to-world
+def _standing(track_id, frames, xy, cam_R, cam_C, bend_deg=0.0, rest=REST, floor_z=0.0):
+    """A person standing still at world xy on the floor z = floor_z, seen by cameras (camera-to-world
     cam_R, centres cam_C); bend_deg tilts the torso forward at the spine."""
     frames = np.asarray(frames)
     M = len(frames)
     local = np.tile(np.eye(3), (M, 24, 1, 1))
     local[:, 0] = UPRIGHT
     local[:, 3] = _rot_x(bend_deg)
-    joints, _ = forward_kinematics(REST, local, np.zeros((M, 3)))
+    joints, _ = forward_kinematics(rest, local, np.zeros((M, 3)))
     sole = min(joints[0, j, 2] - h for j, h in ABOVE_SOLE.items())
-    transl_world = np.tile([xy[0], xy[1], -sole], (M, 1))
+    transl_world = np.tile([xy[0], xy[1], floor_z - sole], (M, 1))
     R_cam = np.einsum("mji,mjk->mik", cam_R[frames], local[:, 0])
     rotmats = local.copy()
     rotmats[:, 0] = R_cam
-    J0 = REST[0]
+    J0 = rest[0]
     transl_cam = np.einsum("mji,mj->mi", cam_R[frames], transl_world + J0 - cam_C[frames]) - J0
-    return BodyTrack(track_id, frames, rotmats, transl_cam, REST, np.ones(M))
+    return BodyTrack(track_id, frames, rotmats, transl_cam, rest, np.ones(M))
 
 
 def _compose(camera, bodies, frames):
@@ -159,3 +160,34 @@ def test_the_floor_slope_along_feet_needs_feet_spread_along_the_line():
     up = floor_slope_along_feet(feet_at(np.linspace(4, 13, 16), 0.1))
     assert angle_deg(up, [0, -0.1, 1.0]) < 0.5           # rises 10 cm a metre away from the camera
     assert floor_slope_along_feet(feet_at(np.linspace(4, 5.5, 16), 0.1)) is None
+
+
+@pytest.mark.parametrize("frames", [5, 40])
+def test_a_person_sized_wrong_is_scaled_onto_the_floor_the_others_stand_on(frames):
+    """Four people before a level camera 1.6 m up, feet in view; the body stage made the one at 10 m, amid the
+    others, 10% too large
+    (an adult's height for a shorter woman), so she stands 10% too far, her soles 0.16 m under the
+    floor. Scaled about the camera onto the others' floor, she keeps her place in the picture and
+    gets her height back. A five-frame clip (every sole) and a 40-frame one (planted soles)."""
+    cam_R, C = np.tile(LEVEL, (frames, 1, 1)), np.tile([0.0, 0.0, 1.6], (frames, 1))
+    too_large = 1.1
+    # Her true body (1.75 / 1.1 m) at (0.1, 10), scaled about the camera: the picture is the same.
+    wrong = _standing(1, range(frames), (0.1 * too_large, 10 * too_large), cam_R, C,
+                      rest=REST, floor_z=1.6 * (1 - too_large))
+    bodies = [_standing(0, range(frames), (-1.5, 9), cam_R, C), wrong, _standing(2, range(frames), (1.5, 9), cam_R, C),
+              _standing(3, range(frames), (0.0, 12), cam_R, C)]
+    camera = CameraEstimate(R=cam_R.copy(), t=np.zeros((frames, 3)), valid=np.ones(frames, bool), static=True,
+                            intrinsics=np.array([800, 800, 320, 180.0]))
+    before = wrong.joints_cam()
+    result = _compose(camera, bodies, frames)
+    assert result.camera.t[0, 2] == pytest.approx(1.6, abs=0.02)
+    assert result.extra["people_put_on_floor"] == {"person_1": pytest.approx(1 / too_large, rel=0.01)}
+    her = result.people[1]
+    assert np.abs(her.joints_world[:, [10, 11], 2].min(axis=1)).max() < 0.03
+    assert np.ptp(her.rest_joints[:, 1]) == pytest.approx(np.ptp(REST[:, 1]) / too_large, rel=0.01)
+    np.testing.assert_allclose(her.joints_cam / her.joints_cam[..., 2:], before / before[..., 2:], atol=1e-9)
+    assert check_consistency(her) < 1e-9
+    for other in (result.people[0], *result.people[2:]):
+        assert np.ptp(other.rest_joints[:, 1]) == pytest.approx(np.ptp(REST[:, 1]))
+    # With one other person it is not known whose size is wrong: nobody moves.
+    assert "people_put_on_floor" not in _compose(camera, bodies[:2], frames).extra

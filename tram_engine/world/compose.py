@@ -66,3 +66,14 @@ def shift_result_vertically(result: Result, dz: float) -> None:
     for p in result.people:
         p.joints_world = np.asarray(p.joints_world, dtype=np.float64) + offset
         p.transl_world = np.asarray(p.transl_world, dtype=np.float64) + offset
+
+
+def scale_person_about_camera(person: PersonTrack, centres: np.ndarray, factor: float) -> None:
+    """In place: the person `factor` times as large and as far from each frame's camera centre
+    (centres (M,3)), which leaves every joint on its camera ray."""
+    C = np.asarray(centres, dtype=np.float64)
+    person.joints_world = C[:, None] + factor * (np.asarray(person.joints_world, dtype=np.float64) - C[:, None])
+    person.transl_world = C + factor * (np.asarray(person.transl_world, dtype=np.float64) - C)
+    person.joints_cam = factor * np.asarray(person.joints_cam, dtype=np.float64)
+    person.transl_cam = factor * np.asarray(person.transl_cam, dtype=np.float64)
+    person.rest_joints = factor * np.asarray(person.rest_joints, dtype=np.float64)

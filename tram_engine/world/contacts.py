@@ -265,7 +265,9 @@ def floor_from_feet(joints_world: np.ndarray, min_spread_m: float = 0.25, thresh
             continue
         d = -n @ sample[0]
         count = int(np.count_nonzero(np.abs(pts @ n + d) < threshold_m))
-        if count > best_count:
+        # Among planes that hold as many feet, the least tilted: people standing still put their feet
+        # at a few spots, and any three spots make a plane (four people: one 25 degrees off).
+        if count > best_count or (count == best_count and n[2] > best[0][2]):
             best, best_count = (n, d), count
     if best is None or best_count < 0.3 * len(pts):
         return None

@@ -24,6 +24,12 @@ ON_FLOOR_M = 0.10            # a planted sole this close to the floor is on it
 MIN_PLANTED = 10             # fewer planted frames than this cannot judge a floor
 CLEARLY_BETTER = 0.10        # share of planted feet a later cue must add to win
 CAMERA_HEIGHT_M = (0.2, 4.0)  # outside this, a cue's floor is not one a camera films from
+# A person put on the floor may come out this much smaller or larger than an adult's height made them
+# (about the span the height check allows); beyond it the floor under them is more likely wrong.
+PERSON_SCALE_LIMITS = (0.8, 1.18)
+MIN_CAMERA_ABOVE_FEET_M = 0.5  # a camera nearer the feet than this cannot tell their distance by the floor
+MIN_SHORT_CLIP_SOLES = 3
+OTHERS_AGREE = 0.8             # share of the other people's planted soles on the floor they give
 
 
 @dataclass
@@ -42,15 +48,21 @@ def feet_in_view(joints_cam: np.ndarray, intrinsics, width: int, height: int, ma
     return in_picture(joints_cam[:, list(FOOT_JOINTS)], intrinsics, width, height, margin).all(axis=1)
 
 
-def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen: np.ndarray | None = None):
-    """Per frame where the lowest foot is slow (and, given `seen`, in view): (foot joint positions
-    (K,3), their sole offsets (K,))."""
+def planted_rows(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen: np.ndarray | None = None):
+    """The frames where the lowest foot is slow (and, given `seen`, in view): (their rows (K,), the
+    foot joint positions (K,3), their sole offsets (K,))."""
     joint, position, offset = lowest_soles(joints_world)
     speeds = foot_speeds(joints_world, frames, fps)        # (M,2): left (ankle, toe), right
     side = np.isin(joint, SIDES[1]).astype(int)
     slow = speeds[np.arange(len(joint)), side] < CONTACT_SPEED_MPS
     rows = np.flatnonzero(slow if seen is None else slow & seen)
-    return position[rows], offset[rows]
+    return rows, position[rows], offset[rows]
+
+
+def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen: np.ndarray | None = None):
+    """Per frame where the lowest foot is slow (and, given `seen`, in view): (foot joint positions
+    (K,3), their sole offsets (K,))."""
+    return planted_rows(joints_world, frames, fps, seen)[1:]
 
 
 def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.ndarray,
@@ -68,16 +80,63 @@ def _every_lowest_sole(joints_world: np.ndarray, seen: np.ndarray | None = None)
     return (position, offset) if seen is None else (position[seen], offset[seen])
 
 
-def _pooled_soles(people_joints, fps: float):
-    """people_joints: (joints_world, frames) or (joints_world, frames, seen) per person. The planted
-    soles of all; in a clip too short to see a foot stay (every person in fewer than MIN_PLANTED
-    frames), the lowest sole of every frame: people stand and walk on the floor."""
-    picked = [planted_soles(*person[:2], fps, *person[2:]) for person in people_joints if len(person[1]) > 1]
+def _soles_per_person(people_joints, fps: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """people_joints: (joints_world, frames) or (joints_world, frames, seen) per person. Each one's
+    planted soles (foot joint positions, sole offsets); in a clip too short to see a foot stay (every
+    person in fewer than MIN_PLANTED frames), the lowest sole of every frame: people stand and walk
+    on the floor."""
     if people_joints and max(len(person[1]) for person in people_joints) < MIN_PLANTED:
-        picked = [_every_lowest_sole(person[0], *person[2:]) for person in people_joints]
+        return [_every_lowest_sole(person[0], *person[2:]) for person in people_joints]
+    return [planted_soles(*person[:2], fps, *person[2:]) if len(person[1]) > 1 else (np.zeros((0, 3)), np.zeros(0))
+            for person in people_joints]
+
+
+def _pooled_soles(people_joints, fps: float):
+    """The planted soles of all (_soles_per_person), pooled."""
+    picked = _soles_per_person(people_joints, fps)
     if not picked:
         return np.zeros((0, 3)), np.zeros(0)
     return np.concatenate([p[0] for p in picked]), np.concatenate([p[1] for p in picked])
+
+
+def scales_onto_floor(people_joints: list[tuple], centres: list[np.ndarray], fps: float) -> list[float | None]:
+    """Per person, the factor about the camera centre that puts their planted soles on the floor that
+    at least two other people stand on, where those agree on it (None otherwise, or where the camera
+    is too close above the feet to tell). A monocular body's size comes from an adult's height, and
+    its distance with it: a shorter person comes out smaller and nearer, their feet above the floor
+    the others stand on. Scaling about the camera moves distance and size together, so the picture
+    stays the same. With two people it is not known whose size is wrong, and neither moves.
+    people_joints as for _soles_per_person; centres: per person, the camera centres of their frames."""
+    short = bool(people_joints) and max(len(person[1]) for person in people_joints) < MIN_PLANTED
+    least = MIN_SHORT_CLIP_SOLES if short else MIN_PLANTED
+    rows_per_person = []
+    for joints, frames, *seen in people_joints:
+        seen = seen[0] if seen else None
+        if short:
+            rows = np.arange(len(frames)) if seen is None else np.flatnonzero(seen)
+            rows_per_person.append((rows, *lowest_soles(joints[rows])[1:]))
+        else:
+            rows_per_person.append(planted_rows(joints, frames, fps, seen))
+    heights = [position[:, 2] - offset for _, position, offset in rows_per_person]
+    out = []
+    for k, ((rows, position, offset), C) in enumerate(zip(rows_per_person, centres)):
+        others = [h for j, h in enumerate(heights) if j != k and len(h) >= least]
+        if len(others) < 2:
+            out.append(None)
+            continue
+        pooled = np.concatenate(others)
+        floor = float(np.median(pooled))
+        above = C[rows, 2] - position[:, 2]
+        usable = above > MIN_CAMERA_ABOVE_FEET_M
+        if np.mean(np.abs(pooled - floor) <= ON_FLOOR_M) < OTHERS_AGREE or usable.sum() < least:
+            out.append(None)
+            continue
+        # c + s (z - c) = floor + offset: the sole comes down (or up) to the floor.
+        c = C[rows, 2][usable]
+        factor = float(np.median((c - floor - offset[usable]) / above[usable]))
+        lo, hi = PERSON_SCALE_LIMITS
+        out.append(factor if lo <= factor <= hi else None)
+    return out
 
 
 def floor_of_planted_feet(people_joints: list[tuple], fps: float) -> float | None:

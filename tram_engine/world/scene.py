@@ -17,9 +17,9 @@ from ..camera.gravity import rotation_between
 from ..contract import CameraTrack, Result, Source
 from ..metrics.plausibility import slow_motion_warning
 from ..people.lite import BACKEND as PEOPLE_BACKEND
-from .compose import compose_person, floor_height_from_feet, shift_result_vertically
+from .compose import compose_person, floor_height_from_feet, scale_person_about_camera, shift_result_vertically
 from .contacts import floor_from_feet, floor_slope_along_feet, smooth_root_and_plant
-from .floor import choose_up, feet_in_view, floor_of_planted_feet
+from .floor import choose_up, feet_in_view, floor_of_planted_feet, scales_onto_floor
 from .people_scale import scale_from_people
 from .stance import planted_feet
 from .upright import angle_deg, people_up
@@ -28,6 +28,7 @@ UP = np.array([0.0, 0.0, 1.0])
 FEET_PLANE_SPREAD_M = 1.0     # two standard deviations of the feet across their narrow direction, to fix a tilt
 SPRINTER_MPS = 10.5           # a scale cue that makes the main person faster than this (p95) is impossible
 CAR_MPS = 30.0                # or that makes a filmed-by-hand camera faster than this
+PERSON_SCALE_TOLERANCE = 0.01  # a person this near the floor already is left as the body stage made them
 
 
 def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, source, video: Path, frame_range,
@@ -99,6 +100,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
     if floor is not None:  # the floor the people stand on (one floor for all) is the one the animator sees
         shift_result_vertically(result, -floor)
         result.extra["floor_shift_m"] = -floor
+        _put_people_on_the_floor(result, feet_seen, fps)
     for person in result.people:
         rows = person.frames - start
         seen = (keypoints or {}).get(int(person.track_id))
@@ -109,6 +111,22 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         if slow:
             result.warnings.append(f"{person.name}: {slow}" if len(result.people) > 1 else slow)
     return result
+
+
+def _put_people_on_the_floor(result: Result, feet_seen: list, fps: float) -> None:
+    """Each skeleton whose planted feet are off the floor the people share is scaled about the camera
+    onto it (tram_engine.world.floor.scales_onto_floor); SMPL bodies keep the size their betas give."""
+    start = result.source.frame_range[0]
+    people = [(k, p) for k, p in enumerate(result.people) if p.body_model == "skeleton"]
+    centres = [result.camera.t[p.frames - start] for _, p in people]
+    factors = scales_onto_floor([(p.joints_world, p.frames, feet_seen[k]) for k, p in people], centres, fps)
+    applied = {}
+    for (_, person), C, factor in zip(people, centres, factors):
+        if factor is not None and abs(factor - 1) > PERSON_SCALE_TOLERANCE:
+            scale_person_about_camera(person, C, factor)
+            applied[person.name] = factor
+    if applied:
+        result.extra["people_put_on_floor"] = applied
 
 
 def _choose_gravity(camera: CameraEstimate, people, feet_seen, R, C, fps: float):
