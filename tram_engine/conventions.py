@@ -38,10 +38,30 @@ def world_to_camera(points_world: np.ndarray, R_wc: np.ndarray, C: np.ndarray) -
     return np.einsum("...ji,...nj->...ni", R_wc, points_world - C[..., None, :])
 
 
+def intrinsics_per_frame(intrinsics, focal_scale=None, rows=None) -> np.ndarray:
+    """(M,4) fx, fy, cx, cy of each frame: `intrinsics` (4,) with the focal times `focal_scale` (F,)
+    (a zoom; None: a fixed lens), for the camera rows `rows` (default all; with no focal_scale, rows
+    must be given)."""
+    K = np.asarray(intrinsics, dtype=np.float64)
+    scale = np.ones(len(rows)) if focal_scale is None else np.asarray(focal_scale, dtype=np.float64)
+    if focal_scale is not None and rows is not None:
+        scale = scale[np.asarray(rows)]
+    out = np.tile(K, (len(scale), 1))
+    out[:, :2] *= scale[:, None]
+    return out
+
+
+def _pinhole(intrinsics) -> tuple:
+    """fx, fy, cx, cy of (4,) intrinsics, or of (M,4) ones shaped (M,1) to broadcast over M frames' points."""
+    K = np.asarray(intrinsics, dtype=np.float64)
+    return tuple(K[..., i, None] if K.ndim == 2 else K[i] for i in range(4))
+
+
 def project_points(points_world: np.ndarray, R_wc: np.ndarray, C: np.ndarray,
                    intrinsics: np.ndarray) -> np.ndarray:
-    """Pinhole projection (OpenCV axes) of world points (...,N,3) to pixels (...,N,2)."""
-    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    """Pinhole projection (OpenCV axes) of world points (...,N,3) to pixels (...,N,2). intrinsics (4,),
+    or (M,4) per frame for points (M,N,3)."""
+    fx, fy, cx, cy = _pinhole(intrinsics)
     Xc = world_to_camera(points_world, R_wc, C)
     z = Xc[..., 2]
     return np.stack([fx * Xc[..., 0] / z + cx, fy * Xc[..., 1] / z + cy], axis=-1)
@@ -49,8 +69,9 @@ def project_points(points_world: np.ndarray, R_wc: np.ndarray, C: np.ndarray,
 
 def in_picture(points_cam: np.ndarray, intrinsics, width: int, height: int, margin: float = 0.0) -> np.ndarray:
     """(...,N) bool: camera-frame points in front of the camera that project inside the picture,
-    less `margin` (a share of the width and height) at every edge."""
-    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    less `margin` (a share of the width and height) at every edge. intrinsics (4,) or (M,4) as in
+    project_points."""
+    fx, fy, cx, cy = _pinhole(intrinsics)
     z = points_cam[..., 2]
     safe = np.maximum(z, 1e-6)
     u, v = fx * points_cam[..., 0] / safe + cx, fy * points_cam[..., 1] / safe + cy

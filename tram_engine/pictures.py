@@ -39,7 +39,7 @@ def _draw_people(image: np.ndarray, result, frame: int, scale: float) -> None:
         depth = (joints - cam.t[row]) @ cam.R[row][:, 2]
         if (depth <= 0.05).any():
             continue
-        uv = project_points(joints[None], cam.R[row][None], cam.t[row][None], cam.intrinsics)[0] * scale
+        uv = project_points(joints[None], cam.R[row][None], cam.t[row][None], cam.intrinsics_at([row]))[0] * scale
         colour = _colour(k)
         for j, parent in enumerate(SMPL_PARENTS):
             if parent >= 0:

@@ -222,7 +222,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
             if body_backend == "lite":
                 reporter.progress("body", n, len(tracks), f"fitting the skeleton of person {track.track_id}")
                 # The given height is the main person's.
-                body = fit_body(track, camera.intrinsics, height_m=options.height if n == 0 else None)
+                body = fit_body(track, camera.intrinsics, height_m=options.height if n == 0 else None,
+                                focal_scale=_track_focal_scale(camera, track))
             else:
                 body = _vimo_body(source, start, end, track, camera, model, smpl, options, reporter)
             _save_body(body, folder / f"body_{track.track_id}.npz")
@@ -261,12 +262,20 @@ def _say_what_is_implausible(result: Result, keypoints: dict) -> None:
     result.extra["checks"] = verdict.to_dict()
 
 
+def _track_focal_scale(camera: CameraEstimate, track) -> np.ndarray | None:
+    """The camera's focal scale (a zoom) on the people track's frames, or None for a fixed lens."""
+    if camera.focal_scale is None:
+        return None
+    return np.asarray(camera.focal_scale)[np.arange(track.num_frames) + track.start - camera.start]
+
+
 def _save_camera(est: CameraEstimate, path: Path) -> None:
     meta = {"start": est.start, "image_size": list(est.image_size), "static": est.static,
             "focal_source": est.focal_source, "keyframes": est.keyframes, "scale": est.scale,
             "scale_source": est.scale_source, "gravity_aligned": est.gravity_aligned, "warnings": est.warnings,
             "stats": jsonable(est.stats)}
-    np.savez(path, R=est.R, t=est.t, intrinsics=est.intrinsics, valid=est.valid,
+    zoom = {} if est.focal_scale is None else {"focal_scale": est.focal_scale}
+    np.savez(path, R=est.R, t=est.t, intrinsics=est.intrinsics, valid=est.valid, **zoom,
              points=est.points if est.points is not None else np.zeros((0, 3)),
              meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
 
@@ -278,7 +287,8 @@ def _load_camera(path: Path) -> CameraEstimate:
                               image_size=tuple(meta["image_size"]), static=meta["static"],
                               focal_source=meta["focal_source"], keyframes=meta["keyframes"], points=z["points"],
                               scale=meta["scale"], scale_source=meta["scale_source"],
-                              gravity_aligned=meta["gravity_aligned"], warnings=meta["warnings"], stats=meta["stats"])
+                              gravity_aligned=meta["gravity_aligned"], warnings=meta["warnings"], stats=meta["stats"],
+                              focal_scale=z["focal_scale"] if "focal_scale" in z.files else None)
 
 
 def _save_body(body: BodyTrack, path: Path) -> None:

@@ -92,6 +92,33 @@ def test_projection_through_blender_camera(clean_scene, rng, size, intrinsics):
     assert checked > 50 and worst < 0.5
 
 
+def test_a_zoom_animates_the_lens_and_projects_through_it(clean_scene, rng):
+    result = random_result(rng, num_frames=40, num_people=1)
+    result.camera.intrinsics = np.array([1000.0, 1000.0, 640.0, 360.0])
+    result.camera.focal_scale = np.linspace(1.0, 1.3, 40)
+    built = build_take(bpy.context, result, BuildOptions())
+    scene, cam, person = clean_scene, built.camera, result.people[0]
+    base = 1000.0 * 36.0 / 1280                       # 1000 px across 1280 px on a 36 mm sensor
+    checked = 0
+    for i, frame in enumerate(person.frames):
+        scene.frame_set(int(frame) + 1)
+        row = frame - result.source.frame_range[0]
+        assert cam.data.lens == pytest.approx(base * result.camera.focal_scale[row], rel=1e-5)
+        K = result.camera.intrinsics_at([row])
+        expected = project_points(person.joints_world[i][None], result.camera.R[row][None],
+                                  result.camera.t[row][None], K)[0]
+        for j, point in enumerate(person.joints_world[i]):
+            ndc = world_to_camera_view(scene, cam, Vector(point))
+            if ndc.z < 0.3 or not (0 < ndc.x < 1 and 0 < ndc.y < 1):
+                continue
+            assert ndc.x * 1280 - 0.5 == pytest.approx(expected[j, 0], abs=0.5)
+            assert (1.0 - ndc.y) * 720 - 0.5 == pytest.approx(expected[j, 1], abs=0.5)
+            checked += 1
+    assert checked > 20
+    build_take(bpy.context, result, BuildOptions())       # the take replaced: its lens action goes with it
+    assert len([a for a in bpy.data.actions if a.name.endswith("_lens")]) == 1
+
+
 def test_scene_settings_and_camera_keys(clean_scene, rng):
     result = random_result(rng, num_frames=15)
     built = build_take(bpy.context, result, BuildOptions())

@@ -62,6 +62,14 @@ def test_root_translation_from_projection(rng):
     X = posed + t[:, None]
     uv = np.stack([K[0] * X[..., 0] / X[..., 2] + K[2], K[1] * X[..., 1] / X[..., 2] + K[3]], -1)
     np.testing.assert_allclose(root_translation(posed, uv, np.ones((3, 14)), K), t, atol=1e-9)
+    # A zoom: each frame through its own focal. With the first frame's focal alone the depths are off
+    # by the zoom (here 1.4x on the last frame).
+    zoom = np.array([1.0, 1.2, 1.4])
+    K_frames = np.array([[K[0] * z, K[1] * z, K[2], K[3]] for z in zoom])
+    uv = np.stack([K_frames[:, 0, None] * X[..., 0] / X[..., 2] + K[2],
+                   K_frames[:, 1, None] * X[..., 1] / X[..., 2] + K[3]], -1)
+    np.testing.assert_allclose(root_translation(posed, uv, np.ones((3, 14)), K_frames), t, atol=1e-9)
+    assert root_translation(posed, uv, np.ones((3, 14)), K)[2, 2] == pytest.approx(7.0 / 1.4, rel=0.05)
 
 
 def test_rotation_smoothing_keeps_constant_and_damps_noise(rng):

@@ -84,6 +84,16 @@ def test_a_zoom_is_measured(texture):
     assert max(_angle_deg(zoomed[k], rotations[k]) for k in range(20)) < 0.2
 
 
+def test_the_camera_stage_gives_a_zoom_its_focal_per_frame(texture):
+    from tram_engine.camera import lite
+
+    frames, _, focals = _rotating(texture, n=20, zoom_per_frame=1.01)
+    est = lite.estimate([cv2.cvtColor(f, cv2.COLOR_GRAY2BGR) for f in frames], intrinsics=[F, F, W / 2, H / 2])
+    assert est.stats["motion_class"] == "rotation+zoom"
+    np.testing.assert_allclose(est.focal_scale, focals / F, rtol=0.01)
+    np.testing.assert_allclose(est.intrinsics_at([19])[0, :2], [focals[-1]] * 2, rtol=0.01)
+
+
 def test_homography_algebra():
     R = axis_angle_to_matrix(np.array([0.05, -0.1, 0.02]))
     Hm = K @ R @ np.linalg.inv(K)

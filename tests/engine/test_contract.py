@@ -139,6 +139,31 @@ def test_capture_rate_round_trips_and_sets_the_clock(tmp_path, rng):
     assert back.source.capture_fps == 120.0 and back.source.clock_fps == 120.0 and back.source.fps == result.source.fps
 
 
+def test_a_zoom_round_trips_in_version_2_and_a_fixed_lens_stays_version_1(tmp_path, rng):
+    result = random_result(rng)
+    plain = save_result(result, tmp_path / "plain.npz")
+    assert json.loads(_arrays(plain)["header"].tobytes())["version"] == 1      # readers before the zoom
+    assert load_result(plain).camera.focal_scale is None
+    result.camera.focal_scale = np.linspace(1.0, 1.5, 30)
+    zoom = save_result(result, tmp_path / "zoom.npz")
+    assert json.loads(_arrays(zoom)["header"].tobytes())["version"] == FORMAT_VERSION == 2
+    back = load_result(zoom)
+    np.testing.assert_allclose(back.camera.focal_scale, result.camera.focal_scale)
+    assert "zooms 1.00-1.50x of that" in format_summary(summarize(back))
+    K = back.camera.intrinsics_at([0, 29])
+    np.testing.assert_allclose(K[:, 0], [1000.0, 1500.0])
+    np.testing.assert_allclose(K[:, 2], 640.5)
+    arrays = _arrays(zoom)
+    arrays["camera/focal_scale"] = arrays["camera/focal_scale"][:-1]
+    _rewrite(zoom, arrays)
+    with pytest.raises(ResultFileError, match=r"field 'camera/focal_scale' has shape \(29,\), expected \(30\)"):
+        load_result(zoom)
+    arrays["camera/focal_scale"] = np.zeros(30)
+    _rewrite(zoom, arrays)
+    with pytest.raises(ResultFileError, match="camera/focal_scale' has a non-positive value"):
+        load_result(zoom)
+
+
 def test_truncated_and_foreign_files(tmp_path, rng):
     path = save_result(random_result(rng), tmp_path / "shot.npz")
     data = path.read_bytes()

@@ -15,15 +15,16 @@ LINEAR = 1  # the interpolation enum as an int for foreach_set
 
 
 class ActionWriter:
-    """Creates an action for one object and writes whole fcurves from arrays."""
+    """Creates an action for one datablock (an object, or a camera's data for its lens) and writes
+    whole fcurves from arrays."""
 
-    def __init__(self, obj: bpy.types.Object, name: str):
-        self.obj = obj
+    def __init__(self, owner: bpy.types.ID, name: str):
+        self.obj = owner
         self.action = bpy.data.actions.new(name)
         self.action.use_fake_user = True  # takes survive saving even if unassigned later
-        anim = obj.animation_data_create()
+        anim = owner.animation_data_create()
         if _is_slotted(self.action):
-            self.slot = self.action.slots.new(id_type="OBJECT", name=obj.name)
+            self.slot = self.action.slots.new(id_type=owner.id_type, name=owner.name)
             strip = self.action.layers.new("Layer").strips.new(type="KEYFRAME")
             bag = strip.channelbag(self.slot, ensure=True)
             anim.action = self.action
@@ -65,8 +66,8 @@ def _is_slotted(action) -> bool:
     return hasattr(action, "slots") and hasattr(action, "layers")
 
 
-def object_fcurves(obj: bpy.types.Object):
-    """The fcurves animating obj through its assigned action (either API)."""
+def object_fcurves(obj: bpy.types.ID):
+    """The fcurves animating obj (an object or other datablock) through its assigned action (either API)."""
     anim = obj.animation_data
     if anim is None or anim.action is None:
         return []

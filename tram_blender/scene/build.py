@@ -129,8 +129,9 @@ def remove_take_collection(collection: bpy.types.Collection) -> None:
     """Delete a take's collection with its objects, their data, actions and movie clip."""
     actions, data, clips = [], [], []
     for obj in list(collection.all_objects):
-        if obj.animation_data and obj.animation_data.action:
-            actions.append(obj.animation_data.action)
+        for owner in (obj, obj.data):       # a camera's data holds its lens animation
+            if owner is not None and owner.animation_data and owner.animation_data.action:
+                actions.append(owner.animation_data.action)
         if obj.data is not None:
             data.append(obj.data)
         if obj.type == "CAMERA":
@@ -163,6 +164,10 @@ def _build_camera(result, take, collection, options, created):
     writer.write("location", frames, cam.t, group="camera")
     writer.write("rotation_quaternion", frames, rig_math.camera_quaternions(cam.R), group="camera")
     obj.location = tuple(cam.t[0])
+    if cam.focal_scale is not None:        # a zoom: the lens follows the focal frame by frame
+        lens_writer = ActionWriter(data, f"{name}_lens")
+        created.add(lens_writer.action, f"{name}_lens")
+        lens_writer.write("lens", frames, lens["lens"] * np.asarray(cam.focal_scale, dtype=np.float64), group="lens")
     if options.background_video and src.video and os.path.isfile(src.video):
         clip = created.add(bpy.data.movieclips.load(src.video), Path(src.video).name)
         clip.frame_start = options.frame_offset

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from ..conventions import intrinsics_per_frame
 from ..geometry import matrix_to_quat, quat_to_matrix
 from ..skeleton import forward_kinematics, frame_runs
 from .legs import swap_legs, untangled_legs
@@ -79,11 +80,13 @@ def landmark_targets(world: np.ndarray):
 
 
 def root_translation(posed: np.ndarray, uv: np.ndarray, weight: np.ndarray, K) -> np.ndarray:
-    """Per frame t minimising the algebraic reprojection error of posed (M,J,3) + t against uv (M,J,2)."""
-    fx, fy, cx, cy = K
+    """Per frame t minimising the algebraic reprojection error of posed (M,J,3) + t against uv (M,J,2).
+    K: (4,) fx, fy, cx, cy, or (M,4) per frame (a zoom)."""
     M = len(posed)
+    per_frame = np.broadcast_to(np.asarray(K, dtype=np.float64), (M, 4))
     out = np.zeros((M, 3))
     for m in range(M):
+        fx, fy, cx, cy = per_frame[m]
         X, w = posed[m], np.sqrt(np.maximum(weight[m], 0))
         du, dv = uv[m, :, 0] - cx, uv[m, :, 1] - cy
         A = np.concatenate([np.stack([np.full_like(du, fx), np.zeros_like(du), -du], 1),
@@ -171,11 +174,12 @@ def labelled_landmarks(track) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return frames, swap_legs(landmarks, swapped), swap_legs(track.world_landmarks[det], swapped)
 
 
-def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
+def fit_body(people, intrinsics, height_m: float | None = None, focal_scale: np.ndarray | None = None) -> BodyTrack:
     """A PeopleTrack -> the SMPL skeleton per detected frame in the camera frame. Legs the pose model
     swapped are put back first; where it turned the body round for a frame or two, the rotations are
     bridged from the frames around (the smoothing would spread the turn to its neighbours: on the
-    paraglider one such frame moved the body 1.2 m)."""
+    paraglider one such frame moved the body 1.2 m). focal_scale: (people.num_frames,) the focal of
+    each of the track's frames relative to `intrinsics` (a zoom), or None."""
     if not people.detected.any():
         raise ValueError("no person was found in any frame")
     frames, landmarks, world = labelled_landmarks(people)
@@ -187,6 +191,8 @@ def fit_body(people, intrinsics, height_m: float | None = None) -> BodyTrack:
     joints = list(DIRECT)
     uv = landmarks[:, [DIRECT[j] for j in joints], :2]
     vis = landmarks[:, [DIRECT[j] for j in joints], 2]
+    if focal_scale is not None:
+        intrinsics = intrinsics_per_frame(intrinsics, focal_scale, frames - people.start)
     t = root_translation(posed[:, joints], uv, vis, intrinsics)
     t = smooth_positions(t, frames, TRANSLATION_SIGMA)
     confidence = np.clip(vis.mean(axis=1), 0, 1)

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..conventions import intrinsics_per_frame
+
 
 @dataclass
 class CameraEstimate:
@@ -32,6 +34,11 @@ class CameraEstimate:
     gravity_aligned: bool = False
     warnings: list = field(default_factory=list)
     stats: dict = field(default_factory=dict)            # timings, counts, reprojection error
+    focal_scale: np.ndarray | None = None                # (F,) each frame's focal over intrinsics' (a zoom)
+
+    def intrinsics_at(self, rows) -> np.ndarray:
+        """(M,4) fx, fy, cx, cy of the camera rows `rows` (frame index - start)."""
+        return intrinsics_per_frame(self.intrinsics, self.focal_scale, rows)
 
     @property
     def num_frames(self) -> int:

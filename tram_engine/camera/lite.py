@@ -37,8 +37,9 @@ from .rotation import ZOOM_FACTOR, analyse, chain_rotations, focal_from_homograp
 
 log = logging.getLogger(__name__)
 
-# Part of the camera stage's cache key: a change that moves cameras changes it (2: the focal profile).
-BACKEND = "colmap-2"
+# Part of the camera stage's cache key: a change that moves cameras changes it (2: the focal profile;
+# 3: a pan's focal down to 5 degrees, a zoom's focal per frame).
+BACKEND = "colmap-3"
 
 PROCESS_WIDTH = 640          # frames are mapped at most this wide
 MASK_DILATION_PX = 4         # at the processing size
@@ -403,14 +404,15 @@ def _rotation_estimate(grays, masks, K_small, search: bool, focal_source: str, m
     zooming = zoom_ratio > ZOOM_FACTOR
     if zooming:
         warnings.append(f"the focal length changes over the clip (a zoom, {zoom_ratio:.2f}x from shortest to longest): "
-                        "the rotations follow it, the result keeps the first frame's focal")
+                        "the rotations, the bodies and the camera's lens follow it frame by frame")
     warnings.append("the camera mostly rotates (no parallax in the background): solved as a rotation about a "
                     "fixed centre")
     invalid = int(np.count_nonzero(~measured))
     if invalid:
         warnings.append(f"{invalid} of {n} frames could not be registered and hold the previous frame's rotation")
     est = CameraEstimate(R=zoomed if zooming else fixed, t=np.zeros((n, 3)), intrinsics=np.asarray(K_small, float),
-                         valid=measured, focal_source=focal_source, keyframes=[0], warnings=warnings)
+                         valid=measured, focal_source=focal_source, keyframes=[0], warnings=warnings,
+                         focal_scale=zoom if zooming else None)
     est.stats = {"motion_class": "rotation+zoom" if zooming else "rotation", "frames": n,
                  "rotation_share": motion.rotation_share, "parallax_px": motion.median_parallax_px,
                  "zoom_ratio": zoom_ratio, "focal_ratio_per_frame": zoom.tolist() if zooming else None,

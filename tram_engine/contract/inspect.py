@@ -39,6 +39,7 @@ def summarize(result: Result) -> dict:
         "focal_source": c.focal_source,
         "focal_consistent_px": stats.get("focal_consistent_px"),
         "focal_consistent_open": stats.get("focal_consistent_open"),
+        "zoom": None if c.focal_scale is None else [float(np.min(c.focal_scale)), float(np.max(c.focal_scale))],
         "camera_static": c.static,
         "camera_valid_frames": int(np.count_nonzero(c.valid)),
         "camera_path_m": path_length,
@@ -68,7 +69,8 @@ def format_summary(summary: dict) -> str:
         f"frames    {summary['frames']} processed: {summary['frame_range'][0]}..{summary['frame_range'][1] - 1}"
         f" of {summary['video_frames']}",
         f"focal     fx {summary['focal_px'][0]:.1f} px, fy {summary['focal_px'][1]:.1f} px ({summary['focal_source']})"
-        + _consistent(summary),
+        + _consistent(summary)
+        + (f"; zooms {summary['zoom'][0]:.2f}-{summary['zoom'][1]:.2f}x of that" if summary.get("zoom") else ""),
         f"camera    {'static' if summary['camera_static'] else 'moving'}, path {summary['camera_path_m']:.2f} m, "
         f"{summary['camera_valid_frames']}/{summary['frames']} frames with a pose",
         f"scale     {summary['scale']:.4f} ({summary['scale_source']})",

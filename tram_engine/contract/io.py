@@ -22,7 +22,7 @@ def _header_dict(result: Result) -> dict:
     s, c = result.source, result.camera
     return {
         "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
+        "version": FORMAT_VERSION if c.focal_scale is not None else 1,
         "engine_version": result.engine_version,
         "take": result.take,
         "source": {
@@ -58,6 +58,8 @@ def save_result(result: Result, path: str | os.PathLike) -> Path:
     arrays["camera/R"] = np.asarray(cam.R, dtype=np.float64)
     arrays["camera/t"] = np.asarray(cam.t, dtype=np.float64)
     arrays["camera/valid"] = np.asarray(cam.valid, dtype=bool)
+    if cam.focal_scale is not None:
+        arrays["camera/focal_scale"] = np.asarray(cam.focal_scale, dtype=np.float64)
     for k, person in enumerate(result.people):
         for name, (_, kind) in PERSON_FIELDS.items():
             value = getattr(person, name)
@@ -157,6 +159,7 @@ def _from_parts(header: dict, arrays: dict, where: str) -> Result:
         scale=float(cam_meta.get("scale", 1.0)),
         scale_source=str(cam_meta.get("scale_source", "unknown")),
         focal_source=str(cam_meta.get("focal_source", "unknown")),
+        focal_scale=arrays.get("camera/focal_scale"),
     )
     people = []
     for k, meta in enumerate(header.get("people", [])):
@@ -236,6 +239,11 @@ def _validate(result: Result, where: str) -> None:
     fx, fy = float(cam.intrinsics[0]), float(cam.intrinsics[1])
     if fx <= 0 or fy <= 0:
         raise ResultFileError(f"{where}: field 'camera/intrinsics' has a non-positive focal length ({fx}, {fy})")
+    if cam.focal_scale is not None:
+        zoom = _check_array(cam.focal_scale, "camera/focal_scale", ("F",), "f", dims, where)
+        if np.any(zoom <= 0):
+            raise ResultFileError(f"{where}: field 'camera/focal_scale' has a non-positive value "
+                                  f"({float(zoom.min()):g}): it multiplies the focal length")
     if not (np.isfinite(cam.scale) and cam.scale > 0):
         raise ResultFileError(f"{where}: field 'camera.scale' is {cam.scale!r}, expected a positive number")
     ids = set()

@@ -1,4 +1,4 @@
-"""Result file schema, version 1.
+"""Result file schema, version 2 (version 1: the same without camera/focal_scale).
 
 Layout: one uncompressed .npz (a zip of .npy arrays, readable without pickle) with
 
@@ -7,6 +7,7 @@ Layout: one uncompressed .npz (a zip of .npy arrays, readable without pickle) wi
   camera/R                    float (F,3,3) camera-to-world rotation, OpenCV camera axes
   camera/t                    float (F,3) camera centre in the world, metres
   camera/valid                bool  (F,)  False where no pose could be estimated (pose held)
+  camera/focal_scale          float (F,)  optional (version 2): each frame's focal over intrinsics' (a zoom)
   people/<k>/frames           int   (M,)  video frame indices (0-based) with a body estimate
   people/<k>/global_orient_world float (M,3,3) SMPL global orientation in the world
   people/<k>/global_orient_cam   float (M,3,3) the same in the camera frame
@@ -33,8 +34,12 @@ from typing import Any
 
 import numpy as np
 
+from ..conventions import intrinsics_per_frame
+
 FORMAT_NAME = "tram-result"
-FORMAT_VERSION = 1
+# 2 adds camera/focal_scale (a zoom). A file is written with the lowest version that holds it, so a
+# reader of version 1 still reads every file without a zoom.
+FORMAT_VERSION = 2
 STAGES = ("video", "people", "camera", "scale", "body", "world")
 
 
@@ -72,6 +77,11 @@ class CameraTrack:
     scale: float = 1.0
     scale_source: str = "unknown"     # e.g. "metric-depth:zoed_n", "people", "gt", "none"
     focal_source: str = "unknown"     # "user", "estimated:<how>", "default"
+    focal_scale: np.ndarray | None = None   # (F,) each frame's focal over intrinsics' (a zoom); None: fixed
+
+    def intrinsics_at(self, rows) -> np.ndarray:
+        """(M,4) fx, fy, cx, cy of the camera rows `rows` (frame index - frame_range[0])."""
+        return intrinsics_per_frame(self.intrinsics, self.focal_scale, rows)
 
 
 @dataclass

@@ -150,7 +150,7 @@ def _reprojection(person, camera, rows: np.ndarray, keypoints: Keypoints2D) -> t
     joints = list(keypoints.joints)
     cam_rows = rows[body]
     drawn = project_points(person.joints_world[body][:, joints], camera.R[cam_rows], camera.t[cam_rows],
-                           camera.intrinsics)
+                           camera.intrinsics_at(cam_rows))
     uv, vis = keypoints.uv[kp], keypoints.visibility[kp]
     seen = vis > 0.5
     if not seen.any():
@@ -165,7 +165,7 @@ def _reprojection(person, camera, rows: np.ndarray, keypoints: Keypoints2D) -> t
 def _feet_in_picture(person, camera, rows: np.ndarray, width: int, height: int) -> np.ndarray:
     """(M,) bool: both feet's ankle and toe joints project inside the picture (less a 2% margin)."""
     feet = world_to_camera(person.joints_world[:, [j for foot in FEET for j in foot]], camera.R[rows], camera.t[rows])
-    return in_picture(feet, camera.intrinsics, width, height, margin=0.02).all(axis=1)
+    return in_picture(feet, camera.intrinsics_at(rows), width, height, margin=0.02).all(axis=1)
 
 
 def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict:
@@ -191,7 +191,7 @@ def measure_person(person, result, keypoints: Keypoints2D | None = None) -> dict
         out["contact_foot_height_m"] = float(np.median(sole[judged]))
         out["contact_within_10cm"] = float(np.mean(np.abs(sole[judged]) <= 0.10))
     root_uv = project_points(person.joints_world[:, None, PELVIS], camera.R[rows], camera.t[rows],
-                             camera.intrinsics)[:, 0]
+                             camera.intrinsics_at(rows))[:, 0]
     consecutive = np.diff(frames) == 1
     if consecutive.any():
         jumps = np.linalg.norm(np.diff(root_uv, axis=0), axis=1)[consecutive]

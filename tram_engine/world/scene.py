@@ -61,7 +61,8 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
 
     C_scaled, scale_info, scale_warnings = scale_camera(R, C, camera.gravity_aligned)
     people = [_person_in_world(b, R, C_scaled, start) for b in bodies]
-    feet_seen = [feet_in_view(b.joints_cam(), camera.intrinsics, source.width, source.height) for b in bodies]
+    feet_seen = [feet_in_view(b.joints_cam(), camera.intrinsics_at(b.frames - start), source.width, source.height)
+                 for b in bodies]
     chosen, gravity_info = _choose_gravity(camera, people, feet_seen, R, C_scaled, fps)
     if chosen is not None and angle_deg(chosen.up, UP) > 0.0:
         tilt = rotation_between(chosen.up, UP)
@@ -84,7 +85,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
                       capture_fps=capture_fps),
         camera=CameraTrack(intrinsics=camera.intrinsics, R=R, t=C, valid=camera.valid, static=camera.static,
                            scale=float(scale_info.get("scale", 1.0)), scale_source=scale_info["source"],
-                           focal_source=camera.focal_source),
+                           focal_source=camera.focal_source, focal_scale=camera.focal_scale),
         people=people, take=video.stem, engine_version=__version__,
         backends={"video": "opencv", "people": f"lite:{PEOPLE_BACKEND}",
                   "camera": camera.stats.get("backend", "lite:colmap"),
@@ -105,7 +106,7 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
         rows = person.frames - start
         seen = (keypoints or {}).get(int(person.track_id))
         stance = None if seen is None else planted_feet(
-            person, seen, result.camera.R[rows], result.camera.t[rows], result.camera.intrinsics, fps)
+            person, seen, result.camera.R[rows], result.camera.t[rows], result.camera.intrinsics_at(rows), fps)
         smooth_root_and_plant(person, fps, result.camera.t[rows], stance)
         slow = slow_motion_warning(person, fps, capture_given=capture_fps is not None)
         if slow:

@@ -30,8 +30,8 @@ VISIBLE = 0.5
 
 def floor_points(uv: np.ndarray, R_wc: np.ndarray, C: np.ndarray, intrinsics, height: float) -> np.ndarray:
     """(M,3) where the camera ray through each pixel uv (M,2) meets the plane z = height; NaN where it
-    does not meet it in front of the camera."""
-    fx, fy, cx, cy = np.asarray(intrinsics, dtype=np.float64)
+    does not meet it in front of the camera. intrinsics (4,) or (M,4) per frame."""
+    fx, fy, cx, cy = np.broadcast_to(np.asarray(intrinsics, dtype=np.float64), (len(uv), 4)).T
     rays = np.stack([(uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy, np.ones(len(uv))], axis=1)
     d = np.einsum("mij,mj->mi", R_wc, rays)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -60,6 +60,8 @@ def foot_drift(person, keypoints, R_wc: np.ndarray, C: np.ndarray, intrinsics, f
     seen = vis_all > VISIBLE
     body_px = np.array([np.ptp(u[s, 1]) if s.sum() >= 2 else np.nan for u, s in zip(uv_all, seen)])
     span = max(1, int(round(STANCE_WINDOW_S * fps)))
+    intrinsics = np.asarray(intrinsics, dtype=np.float64)
+    per_frame = intrinsics.ndim == 2
     drift = np.full((len(frames), 2), np.nan)
     for side, (_, _, ankle, toe) in enumerate(LEGS):
         if ankle not in columns:
@@ -76,7 +78,8 @@ def foot_drift(person, keypoints, R_wc: np.ndarray, C: np.ndarray, intrinsics, f
                     i = np.arange(n)
                     ways = []
                     for a, b in ((np.maximum(i - span, 0), i), (i, np.minimum(i + span, n - 1))):
-                        seen_then = project_points(ground[run][a][:, None], R_wc[run][b], C[run][b], intrinsics)[:, 0]
+                        seen_then = project_points(ground[run][a][:, None], R_wc[run][b], C[run][b],
+                                                   intrinsics[run][b] if per_frame else intrinsics)[:, 0]
                         px = np.linalg.norm(seen_then - uv[run][b], axis=1)
                         with np.errstate(invalid="ignore", divide="ignore"):
                             ways.append(np.where(b > a, px / np.maximum(body_px[run], 1.0) * fps / (b - a), np.nan))
