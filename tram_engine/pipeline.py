@@ -405,7 +405,7 @@ def _vimo_body(source, start, end, track, camera, model, smpl, options, reporter
 
     first = track.start + int(np.flatnonzero(track.detected)[0])
     return estimate_body(source.frames(first, end), track, camera.intrinsics, model, smpl,
-                         precision=options.precision, reporter=reporter)
+                         precision=options.precision, reporter=reporter, focal_scale=_track_focal_scale(camera, track))
 
 
 def _load_body(path: Path) -> BodyTrack:

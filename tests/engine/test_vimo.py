@@ -207,6 +207,16 @@ def test_body_backend_on_a_track_with_gaps_and_a_short_run(tmp_path):
     np.testing.assert_allclose(body.rest_joints, layer.rest_joints(torch.tensor(body.betas.mean(0))[None].float())[0]
                                .numpy(), atol=1e-5)
     assert np.isfinite(body.transl_cam).all()
+    # A zoom reaches VIMO's box features and its translation out of the crop: a steady 1.5x zoom is a
+    # 1.5x longer lens, and a zoom that changes moves the bodies.
+    def again(intrinsics, focal_scale=None):
+        frames = ((10 + i, image) for i, image in enumerate(images))
+        return estimate_body(frames, people, np.array(intrinsics), model, layer, focal_scale=focal_scale)
+    images = [np.random.default_rng(i).integers(0, 255, size=(480, 640, 3), dtype=np.uint8) for i in range(F)]
+    longer = again([1050.0, 1050, 320, 240])
+    np.testing.assert_allclose(again([700.0, 700, 320, 240], np.full(F, 1.5)).transl_cam, longer.transl_cam, rtol=1e-5)
+    zooming = again([700.0, 700, 320, 240], np.linspace(1.0, 2.0, F)).transl_cam
+    assert np.abs(zooming - longer.transl_cam).max() > 0.01
 
 
 class _RunsCode:

@@ -75,8 +75,9 @@ def _crops(frames: Iterator, rows: np.ndarray, centres: np.ndarray, scales: np.n
 
 
 def estimate_body(frames: Iterator, people, intrinsics: np.ndarray, model, smpl: SMPLLayer,
-                  precision: str = "fp32", reporter=None) -> BodyTrack:
-    """frames: iterator of (video frame index, BGR image) covering the people track's frames in order."""
+                  precision: str = "fp32", reporter=None, focal_scale: np.ndarray | None = None) -> BodyTrack:
+    """frames: iterator of (video frame index, BGR image) covering the people track's frames in order.
+    focal_scale: (people.num_frames,) each frame's focal over `intrinsics`' (a zoom), or None."""
     reporter = reporter or NullReporter()
     device = next(model.parameters()).device
     det = np.flatnonzero(people.detected)
@@ -85,7 +86,10 @@ def estimate_body(frames: Iterator, people, intrinsics: np.ndarray, model, smpl:
     frames_abs = people.start + det
     centres, scales = box_centre_scale(people.boxes[det])
     fx, fy, cx, cy = (float(v) for v in intrinsics)
-    focal = torch.tensor(0.5 * (fx + fy), dtype=torch.float32)
+    # TRAM takes one focal for the clip; a zoom gives each frame its own (the box features and the
+    # translation out of the crop are per frame either way).
+    zoom = np.ones(len(det)) if focal_scale is None else np.asarray(focal_scale, dtype=np.float64)[det]
+    focal = torch.tensor(0.5 * (fx + fy) * zoom, dtype=torch.float32)
     principal = torch.tensor([cx, cy], dtype=torch.float32)
     centre_t = torch.from_numpy(centres).float()
     scale_t = torch.from_numpy(scales).float()
