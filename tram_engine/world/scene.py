@@ -28,7 +28,10 @@ UP = np.array([0.0, 0.0, 1.0])
 FEET_PLANE_SPREAD_M = 1.0     # two standard deviations of the feet across their narrow direction, to fix a tilt
 SPRINTER_MPS = 10.5           # a scale cue that makes the main person faster than this (p95) is impossible
 CAR_MPS = 30.0                # or that makes a filmed-by-hand camera faster than this
-PERSON_SCALE_TOLERANCE = 0.01  # a person this near the floor already is left as the body stage made them
+# A person this near the floor already is left as the body stage made them: the fitted feet's own height
+# error (3-5 cm under a camera 1.5 m up) moves the factor by 2-3%. On the rendered crossings, factors
+# of 1.016 and 1.023 were that noise (one moved a person the wrong way); every larger one was right.
+PERSON_SCALE_TOLERANCE = 0.04
 
 
 def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, source, video: Path, frame_range,
