@@ -24,9 +24,6 @@ ON_FLOOR_M = 0.10            # a planted sole this close to the floor is on it
 MIN_PLANTED = 10             # fewer planted frames than this cannot judge a floor
 CLEARLY_BETTER = 0.10        # share of planted feet a later cue must add to win
 CAMERA_HEIGHT_M = (0.2, 4.0)  # outside this, a cue's floor is not one a camera films from
-# A person put on the floor may come out this much smaller or larger than an adult's height made them
-# (about the span the height check allows); beyond it the floor under them is more likely wrong.
-PERSON_SCALE_LIMITS = (0.8, 1.18)
 MIN_CAMERA_ABOVE_FEET_M = 0.5  # a camera nearer the feet than this cannot tell their distance by the floor
 MIN_SHORT_CLIP_SOLES = 3
 OTHERS_AGREE = 0.8             # share of the other people's planted soles on the floor they give
@@ -131,11 +128,8 @@ def scales_onto_floor(people_joints: list[tuple], centres: list[np.ndarray], fps
         if np.mean(np.abs(pooled - floor) <= ON_FLOOR_M) < OTHERS_AGREE or usable.sum() < least:
             out.append(None)
             continue
-        # c + s (z - c) = floor + offset: the sole comes down (or up) to the floor.
-        c = C[rows, 2][usable]
-        factor = float(np.median((c - floor - offset[usable]) / above[usable]))
-        lo, hi = PERSON_SCALE_LIMITS
-        out.append(factor if lo <= factor <= hi else None)
+        # c + s (z - c) = floor + offset: the sole comes down (or up) to the others' floor.
+        out.append(float(np.median((C[rows, 2][usable] - floor - offset[usable]) / above[usable])))
     return out
 
 

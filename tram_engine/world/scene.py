@@ -15,7 +15,7 @@ from ..body.lite import BodyTrack
 from ..camera.base import CameraEstimate
 from ..camera.gravity import rotation_between
 from ..contract import CameraTrack, Result, Source
-from ..metrics.plausibility import slow_motion_warning
+from ..metrics.plausibility import LIMITS, slow_motion_warning, stature
 from ..people.lite import BACKEND as PEOPLE_BACKEND
 from .compose import compose_person, floor_height_from_feet, scale_person_about_camera, shift_result_vertically
 from .contacts import floor_from_feet, floor_slope_along_feet, smooth_root_and_plant
@@ -119,14 +119,18 @@ def compose_world(camera: CameraEstimate, bodies: list[BodyTrack] | BodyTrack, s
 
 def _put_people_on_the_floor(result: Result, feet_seen: list, fps: float) -> None:
     """Each skeleton whose planted feet are off the floor the people share is scaled about the camera
-    onto it (tram_engine.world.floor.scales_onto_floor); SMPL bodies keep the size their betas give."""
+    onto it (tram_engine.world.floor.scales_onto_floor), where it stays a plausible person's height
+    (beyond that the floor under it is more likely wrong than its size); SMPL bodies keep the size
+    their betas give."""
+
     start = result.source.frame_range[0]
     people = [(k, p) for k, p in enumerate(result.people) if p.body_model == "skeleton"]
     centres = [result.camera.t[p.frames - start] for _, p in people]
     factors = scales_onto_floor([(p.joints_world, p.frames, feet_seen[k]) for k, p in people], centres, fps)
     applied = {}
     for (_, person), C, factor in zip(people, centres, factors):
-        if factor is not None and abs(factor - 1) > PERSON_SCALE_TOLERANCE:
+        if factor is not None and abs(factor - 1) > PERSON_SCALE_TOLERANCE \
+                and LIMITS.height_m[0] <= factor * stature(person.rest_joints) <= LIMITS.height_m[1]:
             scale_person_about_camera(person, C, factor)
             applied[person.name] = factor
     if applied:
