@@ -56,12 +56,6 @@ def planted_rows(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen:
     return rows, position[rows], offset[rows]
 
 
-def planted_soles(joints_world: np.ndarray, frames: np.ndarray, fps: float, seen: np.ndarray | None = None):
-    """Per frame where the lowest foot is slow (and, given `seen`, in view): (foot joint positions
-    (K,3), their sole offsets (K,))."""
-    return planted_rows(joints_world, frames, fps, seen)[1:]
-
-
 def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.ndarray,
                     camera_centres: np.ndarray) -> FloorFit:
     up = up / np.linalg.norm(up)
@@ -72,28 +66,33 @@ def fit_floor_along(name: str, up: np.ndarray, soles: np.ndarray, offsets: np.nd
 
 
 def _every_lowest_sole(joints_world: np.ndarray, seen: np.ndarray | None = None):
-    """Every frame's (in view, given `seen`) lowest foot joint position and its sole offset."""
-    _, position, offset = lowest_soles(joints_world)
-    return (position, offset) if seen is None else (position[seen], offset[seen])
+    """Every frame's (in view, given `seen`) lowest foot joint: (rows, positions, sole offsets)."""
+    rows = np.arange(len(joints_world)) if seen is None else np.flatnonzero(seen)
+    _, position, offset = lowest_soles(joints_world[rows])
+    return rows, position, offset
 
 
-def _soles_per_person(people_joints, fps: float) -> list[tuple[np.ndarray, np.ndarray]]:
+def _short_clip(people_joints) -> bool:
+    return bool(people_joints) and max(len(person[1]) for person in people_joints) < MIN_PLANTED
+
+
+def _soles_per_person(people_joints, fps: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """people_joints: (joints_world, frames) or (joints_world, frames, seen) per person. Each one's
-    planted soles (foot joint positions, sole offsets); in a clip too short to see a foot stay (every
-    person in fewer than MIN_PLANTED frames), the lowest sole of every frame: people stand and walk
-    on the floor."""
-    if people_joints and max(len(person[1]) for person in people_joints) < MIN_PLANTED:
+    planted soles (rows, foot joint positions, sole offsets); in a clip too short to see a foot stay
+    (every person in fewer than MIN_PLANTED frames), the lowest sole of every frame: people stand
+    and walk on the floor."""
+    if _short_clip(people_joints):
         return [_every_lowest_sole(person[0], *person[2:]) for person in people_joints]
-    return [planted_soles(*person[:2], fps, *person[2:]) if len(person[1]) > 1 else (np.zeros((0, 3)), np.zeros(0))
-            for person in people_joints]
+    none = (np.zeros(0, int), np.zeros((0, 3)), np.zeros(0))
+    return [planted_rows(*person[:2], fps, *person[2:]) if len(person[1]) > 1 else none for person in people_joints]
 
 
 def _pooled_soles(people_joints, fps: float):
-    """The planted soles of all (_soles_per_person), pooled."""
+    """The planted soles of all (_soles_per_person), pooled: (positions, sole offsets)."""
     picked = _soles_per_person(people_joints, fps)
     if not picked:
         return np.zeros((0, 3)), np.zeros(0)
-    return np.concatenate([p[0] for p in picked]), np.concatenate([p[1] for p in picked])
+    return np.concatenate([p[1] for p in picked]), np.concatenate([p[2] for p in picked])
 
 
 def scales_onto_floor(people_joints: list[tuple], centres: list[np.ndarray], fps: float) -> list[float | None]:
@@ -104,19 +103,11 @@ def scales_onto_floor(people_joints: list[tuple], centres: list[np.ndarray], fps
     the others stand on. Scaling about the camera moves distance and size together, so the picture
     stays the same. With two people it is not known whose size is wrong, and neither moves.
     people_joints as for _soles_per_person; centres: per person, the camera centres of their frames."""
-    short = bool(people_joints) and max(len(person[1]) for person in people_joints) < MIN_PLANTED
-    least = MIN_SHORT_CLIP_SOLES if short else MIN_PLANTED
-    rows_per_person = []
-    for joints, frames, *seen in people_joints:
-        seen = seen[0] if seen else None
-        if short:
-            rows = np.arange(len(frames)) if seen is None else np.flatnonzero(seen)
-            rows_per_person.append((rows, *lowest_soles(joints[rows])[1:]))
-        else:
-            rows_per_person.append(planted_rows(joints, frames, fps, seen))
-    heights = [position[:, 2] - offset for _, position, offset in rows_per_person]
+    least = MIN_SHORT_CLIP_SOLES if _short_clip(people_joints) else MIN_PLANTED
+    soles = _soles_per_person(people_joints, fps)
+    heights = [position[:, 2] - offset for _, position, offset in soles]
     out = []
-    for k, ((rows, position, offset), C) in enumerate(zip(rows_per_person, centres)):
+    for k, ((rows, position, offset), C) in enumerate(zip(soles, centres)):
         others = [h for j, h in enumerate(heights) if j != k and len(h) >= least]
         if len(others) < 2:
             out.append(None)
