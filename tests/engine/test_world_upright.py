@@ -11,6 +11,7 @@ from tram_engine.camera.base import CameraEstimate
 from tram_engine.pipeline import ReconstructOptions
 from tram_engine.world.scene import compose_world
 from tram_engine.skeleton import ABOVE_SOLE, forward_kinematics, template_rest_joints
+from tram_engine.metrics.plausibility import stature
 from tram_engine.world.contacts import check_consistency
 from tram_engine.world.floor import feet_in_view, floor_of_planted_feet
 from tram_engine.world.upright import MIN_UPRIGHT_FRAMES, angle_deg, people_up, upright_axes
@@ -182,6 +183,9 @@ def test_a_person_sized_wrong_is_scaled_onto_the_floor_the_others_stand_on(frame
     result = _compose(camera, bodies, frames)
     assert result.camera.t[0, 2] == pytest.approx(1.6, abs=0.02)
     assert result.extra["people_put_on_floor"] == {"person_1": pytest.approx(1 / too_large, rel=0.01)}
+    assert [w for w in result.warnings if "onto the floor" in w] == [
+        "person_1: scaled 9% smaller and nearer about the camera, onto the floor the others stand on "
+        f"(now {stature(result.people[1].rest_joints):.2f} m head to foot)"]
     her = result.people[1]
     assert np.abs(her.joints_world[:, [10, 11], 2].min(axis=1)).max() < 0.03
     assert np.ptp(her.rest_joints[:, 1]) == pytest.approx(np.ptp(REST[:, 1]) / too_large, rel=0.01)

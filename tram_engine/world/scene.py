@@ -121,8 +121,7 @@ def _put_people_on_the_floor(result: Result, feet_seen: list, fps: float) -> Non
     """Each skeleton whose planted feet are off the floor the people share is scaled about the camera
     onto it (tram_engine.world.floor.scales_onto_floor), where it stays a plausible person's height
     (beyond that the floor under it is more likely wrong than its size); SMPL bodies keep the size
-    their betas give."""
-
+    their betas give. Each one scaled is said in a warning."""
     start = result.source.frame_range[0]
     people = [(k, p) for k, p in enumerate(result.people) if p.body_model == "skeleton"]
     centres = [result.camera.t[p.frames - start] for _, p in people]
@@ -133,6 +132,9 @@ def _put_people_on_the_floor(result: Result, feet_seen: list, fps: float) -> Non
                 and LIMITS.height_m[0] <= factor * stature(person.rest_joints) <= LIMITS.height_m[1]:
             scale_person_about_camera(person, C, factor)
             applied[person.name] = factor
+            how = "larger and farther" if factor > 1 else "smaller and nearer"
+            result.warnings.append(f"{person.name}: scaled {abs(factor - 1):.0%} {how} about the camera, onto the "
+                                   f"floor the others stand on (now {stature(person.rest_joints):.2f} m head to foot)")
     if applied:
         result.extra["people_put_on_floor"] = applied
 
