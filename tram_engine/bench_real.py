@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
-from .metrics.plausibility import Verdict, evaluate
+from .metrics.plausibility import Verdict, evaluate, measured_telephoto
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -145,7 +145,7 @@ CLIP_COLUMNS = [
     ("fx", lambda r, c, p: c.get("fx"), "{:.0f}"), ("fy", lambda r, c, p: c.get("fy"), "{:.0f}"),
     ("hfov", lambda r, c, p: c.get("hfov_deg"), "{:.0f}"),
     ("fov_long", lambda r, c, p: c.get("fov_long_deg"), "{:.0f}"),
-    ("lens", lambda r, c, p: "telephoto" if c.get("telephoto") else None, "{}"),
+    ("lens", lambda r, c, p: "telephoto" if measured_telephoto(c) else None, "{}"),
     ("cam_h_m", lambda r, c, p: c.get("height_m"), "{:.2f}"),
     ("pitch", lambda r, c, p: c.get("pitch_deg"), "{:.0f}"),
     ("scale", lambda r, c, p: c.get("scale"), "{:.3g}"), ("scale_src", lambda r, c, p: c.get("scale_source"), "{}"),

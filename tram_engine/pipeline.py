@@ -247,11 +247,11 @@ def _say_what_is_implausible(result: Result, keypoints: dict) -> None:
     """Every number the real-footage checks find implausible becomes a specific warning, unless a
     warning already covers it, and a measured telephoto lens is said; the verdict goes into the
     result's extra."""
-    from .metrics.plausibility import evaluate
+    from .metrics.plausibility import evaluate, measured_telephoto
 
     numbers, verdict = evaluate(result, keypoints)
     cam = numbers["camera"]
-    if cam.get("telephoto"):
+    if measured_telephoto(cam):
         narrow, wide = cam["fov_long_consistent_deg"]
         result.warnings.append(f"a telephoto lens: the camera's motion measures {cam['fov_long_deg']:.0f} degrees "
                                f"across the picture's long side ({narrow:.0f}-{wide:.0f} fit as well), narrower than "

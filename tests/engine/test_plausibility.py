@@ -9,7 +9,7 @@ import pytest
 from tram_engine.contract import CameraTrack, PersonTrack, Result, Source
 from tram_engine.conventions import project_points
 from tram_engine.metrics.plausibility import (
-    LIMITS, Keypoints2D, evaluate, format_verdict, judge, measure, stature, windowed_speed,
+    LIMITS, Keypoints2D, evaluate, format_verdict, judge, measure, measured_telephoto, stature, windowed_speed,
 )
 from tram_engine.skeleton import template_rest_joints
 
@@ -170,11 +170,11 @@ def test_a_telephoto_lens_the_camera_measured_passes_and_a_loose_one_does_not():
     result.camera.focal_source = "estimated:rotation"
     result.extra["camera_stats"] = {"focal_consistent_px": [2700.0, 3300.0], "focal_consistent_open": [False, False]}
     cam = measure(result)["camera"]
-    assert cam["telephoto"] and cam["fov_long_consistent_deg"][1] == pytest.approx(26.6, abs=0.1)
+    assert measured_telephoto(cam) and cam["fov_long_consistent_deg"][1] == pytest.approx(26.6, abs=0.1)
     assert _names(result) == []
     # The motion fits a phone's lens as well (1500 px, 46 degrees): the narrow lens is not measured.
     result.extra["camera_stats"]["focal_consistent_px"] = [1500.0, 3300.0]
-    assert not measure(result)["camera"]["telephoto"] and _names(result) == ["field_of_view"]
+    assert not measured_telephoto(measure(result)["camera"]) and _names(result) == ["field_of_view"]
     # ... nor where the widest lens the search tried still fits.
     result.extra["camera_stats"] = {"focal_consistent_px": [2700.0, 3300.0], "focal_consistent_open": [True, False]}
     assert _names(result) == ["field_of_view"]

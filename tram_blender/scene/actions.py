@@ -19,7 +19,6 @@ class ActionWriter:
     whole fcurves from arrays."""
 
     def __init__(self, owner: bpy.types.ID, name: str):
-        self.obj = owner
         self.action = bpy.data.actions.new(name)
         self.action.use_fake_user = True  # takes survive saving even if unassigned later
         anim = owner.animation_data_create()

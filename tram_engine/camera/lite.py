@@ -415,8 +415,7 @@ def _rotation_estimate(grays, masks, K_small, search: bool, focal_source: str, m
                          focal_scale=zoom if zooming else None)
     est.stats = {"motion_class": "rotation+zoom" if zooming else "rotation", "frames": n,
                  "rotation_share": motion.rotation_share, "parallax_px": motion.median_parallax_px,
-                 "zoom_ratio": zoom_ratio, "focal_ratio_per_frame": zoom.tolist() if zooming else None,
-                 **consistent}
+                 "zoom_ratio": zoom_ratio, **consistent}
     reporter.progress("camera", n, n, "rotation")
     return est
 

@@ -213,6 +213,14 @@ def _fov_deg(size_px: float, focal: float) -> float:
     return float(np.degrees(2 * np.arctan(0.5 * size_px / focal)))
 
 
+def measured_telephoto(cam: dict, limits=None) -> bool:
+    """Every focal the camera's motion fits (measure_camera's consistent range) is narrower than the
+    plausible field of view: a long lens measured, not assumed."""
+    limits = limits or LIMITS
+    span = cam.get("fov_long_consistent_deg")
+    return bool(span) and not cam.get("fov_widest_open") and span[1] < limits.fov_long_deg[0]
+
+
 def measure_camera(result) -> dict:
     s, c = result.source, result.camera
     stats = result.extra.get("camera_stats", {}) if isinstance(result.extra, dict) else {}
@@ -222,9 +230,9 @@ def measure_camera(result) -> dict:
     out = {"motion": camera_motion_class(result), "registered": float(np.mean(c.valid)),
            "path_m": float(np.linalg.norm(np.diff(c.t, axis=0), axis=1).sum()) if len(c.t) > 1 else 0.0,
            "fx": fx, "fy": fy, "fx_over_fy": fx / fy if fy else float("inf"),
-           "hfov_deg": float(np.degrees(2 * np.arctan(0.5 * s.width / fx))) if fx > 0 else None,
+           "hfov_deg": _fov_deg(s.width, fx) if fx > 0 else None,
            # the sensor's long side: a phone held upright films 31 deg across, 55 deg along
-           "fov_long_deg": float(np.degrees(2 * np.arctan(0.5 * max(s.width, s.height) / fx))) if fx > 0 else None,
+           "fov_long_deg": _fov_deg(max(s.width, s.height), fx) if fx > 0 else None,
            "height_m": float(np.median(c.t[:, 2])),
            "pitch_deg": float(np.degrees(np.median(np.arcsin(np.clip(forward[:, 2], -1, 1))))),
            "scale": float(c.scale), "scale_source": c.scale_source, "focal_source": c.focal_source}
@@ -232,8 +240,7 @@ def measure_camera(result) -> dict:
     if span and min(span) > 0 and str(c.focal_source).startswith("estimated"):
         long_side = max(s.width, s.height)
         out["fov_long_consistent_deg"] = [_fov_deg(long_side, span[1]), _fov_deg(long_side, span[0])]
-        # Measured, not assumed: every focal the camera's motion fits is narrower than a phone's lens.
-        out["telephoto"] = not open_ends[0] and out["fov_long_consistent_deg"][1] < LIMITS.fov_long_deg[0]
+        out["fov_widest_open"] = bool(open_ends[0])     # the widest lens searched still fits
     out["speed_median_mps"], out["speed_p95_mps"] = _percentiles(
         windowed_speed(c.t, np.arange(len(c.t)), fps)) if len(c.t) > 1 else (None, None)
     cues = scale_cues(result)
@@ -373,7 +380,7 @@ def judge(numbers: dict, limits: Limits = LIMITS) -> Verdict:
           f"within {limits.fx_over_fy_tolerance:.0%} of 1")
     fov = cam.get("fov_long_deg")
     # A focal the user gave is theirs to know; a telephoto lens the camera's motion measured is one.
-    if cam.get("focal_source") != "user" and not cam.get("telephoto"):
+    if cam.get("focal_source") != "user" and not measured_telephoto(cam, limits):
         lo, hi = limits.fov_long_deg
         check("field_of_view", "camera", fov, fov is None or lo <= fov <= hi, f"{lo:g}-{hi:g} deg")
     spread = cam.get("scale_spread")
