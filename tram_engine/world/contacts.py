@@ -16,7 +16,11 @@ CONTACT_SPEED_MPS = 0.6
 SPEED_WINDOW_S = 1.0 / 3.0   # foot speed is measured over this span
 SNAP_LIMIT_M = 0.10          # a slow lowest foot this close to the floor is standing on it
 ROOT_SIGMA_FRAMES = 3.0      # TRAM's world-root smoothing
-DEPTH_SMOOTHING_FRAMES = 3.0  # the root's distance from the camera, smoothed about like a Gaussian of this sigma
+# The root's distance from the camera is smoothed about like a Gaussian of this sigma: it comes from
+# the body's size in pixels, which swings with every stride (a jogging rugby player through a
+# 14-degree lens: +-1 m at 3 steps a second, 8 m/s along the view at its p95).
+DEPTH_SMOOTHING_S = 0.2
+DEPTH_MAX_GAP_S = 0.5        # a track's gap this short is bridged: nobody moves metres along the view in it
 LOCK_WINDOW_S = 1.0          # foot locking takes out the slide that changes within about this span
 LOCK_SMOOTHING_FRAMES = 1.5  # smoothed so a foot's frame-to-frame jitter does not shake the body
 SIDES = ((7, 10), (8, 11))   # (ankle, toe) for left and right
@@ -61,8 +65,8 @@ def foot_speeds(joints_world: np.ndarray, frames: np.ndarray, fps: float) -> np.
     return speed
 
 
-def smooth_depth_along_rays(root: np.ndarray, centres: np.ndarray, frames: np.ndarray,
-                            sigma_frames: float = DEPTH_SMOOTHING_FRAMES) -> np.ndarray:
+def smooth_depth_along_rays(root: np.ndarray, centres: np.ndarray, frames: np.ndarray, sigma_frames: float,
+                            max_gap_frames: float = 1.0) -> np.ndarray:
     """(M,3) world root positions moved along their camera rays only, to where the root's world
     path is smooth.
 
@@ -73,30 +77,43 @@ def smooth_depth_along_rays(root: np.ndarray, centres: np.ndarray, frames: np.nd
     acceleration. The smoothing is in the world, not the camera frame: a handheld camera's own
     surge is real motion of the camera, and smoothing the distance in the camera frame would put
     that surge into the person.
-    Minimises sum (l - l0)^2 + k^2 |second difference of C + l d|^2 per run of frames, with k set
-    so that the frequency passed at half amplitude is a Gaussian's of sigma_frames:
+    Minimises sum (l - l0)^2 + k^2 |second difference of C + l d|^2 per stretch of frames (gaps up to
+    max_gap_frames joined, the second difference taken over the frames' real spacing), with k set so
+    that the frequency passed at half amplitude is a Gaussian's of sigma_frames:
     1/(1 + k^2 w^4) = exp(-sigma^2 w^2 / 2) = 1/2.
     """
     out = np.array(root, dtype=np.float64)
+    frames = np.asarray(frames)
     k2 = (sigma_frames ** 2 / (2 * np.log(2))) ** 2
-    for run in frame_runs(frames):
-        n = run.stop - run.start
+    breaks = np.flatnonzero(np.diff(frames) > max_gap_frames) + 1
+    for part in np.split(np.arange(len(frames)), breaks):
+        n = len(part)
         if n < 3:
             continue
-        C = np.asarray(centres[run], dtype=np.float64)
-        ray = out[run] - C
+        C = np.asarray(centres[part], dtype=np.float64)
+        ray = out[part] - C
         l0 = np.linalg.norm(ray, axis=1)
         if np.any(l0 < 1e-6):
             continue
         d = ray / l0[:, None]
         A = sparse.block_diag([x[:, None] for x in d], format="csr")              # (3n, n): l -> positions
-        D2 = sparse.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(n - 2, n))
-        L = sparse.kron(D2, sparse.identity(3), format="csr")                     # (3(n-2), 3n)
+        L = sparse.kron(_second_difference(frames[part].astype(np.float64)), sparse.identity(3), format="csr")
         LA = L @ A
         lhs = sparse.identity(n, format="csr") + k2 * (LA.T @ LA)
         rhs = l0 - k2 * (LA.T @ (L @ C.reshape(-1)))
-        out[run] = C + spsolve(lhs.tocsc(), rhs)[:, None] * d
+        out[part] = C + spsolve(lhs.tocsc(), rhs)[:, None] * d
     return out
+
+
+def _second_difference(times: np.ndarray):
+    """(n-2, n) sparse: acceleration times one frame squared at each inner sample, over uneven
+    spacing (1, -2, 1 where the frames are consecutive)."""
+    h1, h2 = np.diff(times)[:-1], np.diff(times)[1:]
+    n = len(times)
+    rows = np.repeat(np.arange(n - 2), 3)
+    cols = (np.arange(n - 2)[:, None] + np.arange(3)).ravel()
+    values = np.column_stack([2 / (h1 * (h1 + h2)), -2 / (h1 * h2), 2 / (h2 * (h1 + h2))]).ravel()
+    return sparse.csr_matrix((values, (rows, cols)), shape=(n - 2, n))
 
 
 def smooth_root_and_plant(person: PersonTrack, fps: float, camera_centres: np.ndarray | None = None,
@@ -110,7 +127,8 @@ def smooth_root_and_plant(person: PersonTrack, fps: float, camera_centres: np.nd
     place by turning its leg, and they are the contacts."""
     frames = person.frames
     if camera_centres is not None:
-        along = smooth_depth_along_rays(person.joints_world[:, 0], camera_centres, frames) - person.joints_world[:, 0]
+        along = smooth_depth_along_rays(person.joints_world[:, 0], camera_centres, frames, DEPTH_SMOOTHING_S * fps,
+                                        DEPTH_MAX_GAP_S * fps) - person.joints_world[:, 0]
         person.joints_world = person.joints_world + along[:, None]
         person.transl_world = person.transl_world + along
     root = person.joints_world[:, 0].copy()
