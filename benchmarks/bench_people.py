@@ -2,7 +2,9 @@
 mp.solutions.pose stage it replaced, on the same frames in the same run.
 
 Clips from ../shared/data: 1 person (tennis), 2 (boxing), 2 small ones (basketball), 3-6 (rugby). Not a test: the
-numbers depend on the machine and its load.
+numbers depend on the machine and its load. The CPU milliseconds per frame (every thread of the process)
+depend less on the load than frames/s do: on a shared virtual machine, time stolen by its neighbours
+lowers the frames/s and not the CPU time. With 2 free cores, 15 frames/s needs at most 133 CPU ms a frame.
 
     .venv/bin/python benchmarks/bench_people.py [--frames 60]
 """
@@ -59,16 +61,18 @@ def multi_person(frames):
 
     H, W = frames[0].shape[:2]
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         people = detect_people(iter(frames), tmp, (W, H), fps=30.0)
-        return len(frames) / (time.perf_counter() - t0), people
+        cpu_ms = (time.process_time() - cpu0) / len(frames) * 1000
+        return len(frames) / (time.perf_counter() - t0), cpu_ms, people
 
 
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--frames", type=int, default=60)
     args = parser.parse_args()
-    print(f"{'clip':<10} {'people':>6} {'single fps':>10} {'multi fps':>10}  passes (full / seeded / tiles)")
+    print(f"{'clip':<10} {'people':>6} {'single fps':>10} {'multi fps':>10} {'multi cpu ms':>12}  "
+          "passes (full / seeded / tiles)")
     for label, rel in CLIPS:
         path = DATA / rel
         if not path.is_file():
@@ -76,9 +80,9 @@ def main():
             continue
         frames = frames_at_640(path, args.frames)
         fps_single = single_person(frames)
-        fps_multi, people = multi_person(frames)
+        fps_multi, cpu_ms, people = multi_person(frames)
         p = people.stats["passes"]
-        print(f"{label:<10} {len(people.tracks):>6} {fps_single:>10.1f} {fps_multi:>10.1f}  "
+        print(f"{label:<10} {len(people.tracks):>6} {fps_single:>10.1f} {fps_multi:>10.1f} {cpu_ms:>12.0f}  "
               f"{p['full']} / {p['seeded']} / {p['scan']}   ({Path(rel).name}, {len(frames)} frames)")
 
 
