@@ -18,7 +18,8 @@ SNAP_LIMIT_M = 0.10          # a slow lowest foot this close to the floor is sta
 ROOT_SIGMA_FRAMES = 3.0      # TRAM's world-root smoothing
 # The root's distance from the camera is smoothed about like a Gaussian of this sigma: it comes from
 # the body's size in pixels, which swings with every stride (a jogging rugby player through a
-# 14-degree lens: +-1 m at 3 steps a second, 8 m/s along the view at its p95).
+# 14-degree lens: +-1 m at 3 steps a second) and with a pose (one bent over the ball for 8 frames
+# between two short gaps: 2.8 m towards the camera).
 DEPTH_SMOOTHING_S = 0.2
 DEPTH_MAX_GAP_S = 0.5        # a track's gap this short is bridged: nobody moves metres along the view in it
 LOCK_WINDOW_S = 1.0          # foot locking takes out the slide that changes within about this span
