@@ -164,8 +164,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         save_people(people, folder / "people.npz")
         people_stage.finish(folder / "people.npz")
     tracks, selection_warnings = select_people(people.tracks, options.people, options.max_people)
-    if people.stats.get("warning"):      # the person finder was not installed: BlazePose alone ran
-        selection_warnings.insert(0, people.stats["warning"])
+    # the person finder not installed (BlazePose alone ran), tracks left out as false poses
+    selection_warnings[:0] = [*filter(None, [people.stats.get("warning")]), *people.stats.get("warnings", [])]
     if not tracks:
         raise NoPersonError(f"{video}: no person found in frames {start}..{end - 1}")
     detected = float(tracks[0].detected.mean())

@@ -359,3 +359,40 @@ def test_the_finder_ahead_finds_what_a_serial_run_finds_bit_for_bit(tmp_path, mo
     for a, b in zip(ahead, inline):
         for x, y in zip(a[1:], b[1:]):
             np.testing.assert_array_equal(x, y)
+
+
+def test_a_track_is_false_where_the_finder_looked_often_enough_and_never_saw_it():
+    from tram_engine.people.lite import never_seen_by_finder
+
+    assert never_seen_by_finder([False] * 15, 15)
+    assert not never_seen_by_finder([False] * 14 + [True], 15)         # seen once: a person it mostly misses
+    assert not never_seen_by_finder([None] * 30 + [False] * 14, 15)   # the finder looked too seldom to say
+    assert not never_seen_by_finder([None] * 30, 15)                   # no finder: BlazePose alone decides
+
+
+def test_a_pose_only_blazepose_sees_is_left_out_of_a_real_clip(tmp_path):
+    """Frames 150-259 of the basketball clip at its own size: BlazePose holds a body lying in the air
+    between the two players for most of frames 176-249, which MoveNet never sees. The two players
+    stay, the false pose does not, and the stage says so."""
+    import cv2
+
+    from conftest import shared_data
+    from tram_engine.people.finders import finder_available
+    from tram_engine.people.lite import detect_people
+
+    if not finder_available("movenet"):
+        pytest.skip("MoveNet not installed (scripts/fetch_npm_models.sh)")
+    capture = cv2.VideoCapture(str(shared_data("videos_people_more", "glamr_basketball_two_people.mp4")))
+    capture.set(cv2.CAP_PROP_POS_FRAMES, 150)
+    frames = [capture.read()[1] for _ in range(110)]
+    capture.release()
+    H, W = frames[0].shape[:2]
+    people = detect_people(iter(frames), tmp_path, (W, H), start=150, total=110, fps=30.0)
+    assert len(people.tracks) == 2
+    for t in people.tracks:
+        assert t.detected.mean() > 0.95
+        boxes = t.boxes[t.detected]
+        assert np.median((boxes[:, 2] - boxes[:, 0]) / (boxes[:, 3] - boxes[:, 1])) < 1.0     # standing players
+    (first, last), = people.stats["unseen_by_finder"]
+    assert 170 <= first and last <= 255
+    assert "left out as false poses" in people.stats["warnings"][0]

@@ -169,6 +169,7 @@ class MultiPoseDetector:
         self._tiles = square_tiles(*self.work_size)
         self._count = 0
         self.unposed: list[np.ndarray] = []    # the last frame's finder boxes that no pose describes
+        self.confirmed: list[bool] | None = None    # per pose of the last frame: a finder's person is it
         k = max(1, int(round(0.01 * self.work_size[0])))     # the people painted out reach 1% of the width further
         self._hide_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
         self.passes = {"full": 0, "finder": 0, "roi": 0, "seeded": 0, "scan": 0}
@@ -279,7 +280,9 @@ class MultiPoseDetector:
         predicted_landmarks their (33,3) landmarks there (optional, in the same order). found: the
         finder's people on this frame where the caller ran the finder already, else None.
         Afterwards `unposed` holds the boxes (work pixels) of the finder's people that no pose
-        describes: BlazePose gives up on a person half behind another, who still moves in the picture."""
+        describes: BlazePose gives up on a person half behind another, who still moves in the picture.
+        `confirmed` says, per pose returned, whether one of the finder's people is that pose, or is
+        None where the finder did not run on this frame."""
         W, H = self.work_size
         timestamp = int(round(self._count * 1000.0 / self.fps))
         self._count += 1
@@ -292,7 +295,8 @@ class MultiPoseDetector:
                  for b, lm in zip(predicted, landmarks)]
         seeded = 0
         people = []
-        if self.finds(self._count - 1):
+        finder_ran = self.finds(self._count - 1)
+        if finder_ran:
             self.passes["finder"] += 1
             people = self.finder(rgb) if found is None else found
             # A finder's box is this frame's evidence: it replaces the prediction of the same person.
@@ -328,4 +332,5 @@ class MultiPoseDetector:
                 dets += self._crop(rgb, x, y, side, self._crop_landmarker(4), "scan")
         dets = merge_duplicates(dets)
         self.unposed = [p.box for p in people if not found_already(p, dets)]
+        self.confirmed = [any(found_already(p, [d]) for p in people) for d in dets] if finder_ran else None
         return dets

@@ -27,8 +27,9 @@ from .track import Tracker, TrackerSettings
 # 2: person finders seed BlazePose; 3: known people matched first; 4: tracks that resume a lost one stitched;
 # 5: the ROI landmark model from the mediapipe wheel (its masks thresholded as probabilities);
 # 6: people the finder saw and no pose describes are masked for the camera by their boxes;
-# 7: the pose model looks again behind the people found; tracks fill each other's gaps
-BACKEND = "blazepose-full-multi-7"
+# 7: the pose model looks again behind the people found; tracks fill each other's gaps;
+# 8: a track the person finder never saw is dropped
+BACKEND = "blazepose-full-multi-8"
 MASK_WIDTH = 640               # masks are written at most this wide
 MIN_PERSON_HEIGHT_FRACTION = 0.08
 CAMERA_MASK_DILATION = 0.01    # of the mask width: the union mask also hides a person's blurred edges
@@ -174,8 +175,9 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
             boxes = np.array([d.box * to_source for d in dets]).reshape(-1, 4)
             keypoints = np.array([np.column_stack([d.landmarks[:, :2] * to_source, d.landmarks[:, 2]]) for d in dets])
             appearance = [torso_histogram(rgb, d.landmarks, d.box) for d in dets]
+            confirmed = detector.confirmed or [None] * len(dets)
             for n, d in enumerate(dets):
-                poses[(index, n)] = (keypoints[n], d.world, boxes[n], n + 1)
+                poses[(index, n)] = (keypoints[n], d.world, boxes[n], n + 1, confirmed[n])
             track.update(index, boxes, keypoints.reshape(-1, 33, 3), appearance, [(index, n) for n in range(len(dets))])
             count = k + 1
             if k % 10 == 0:
@@ -191,17 +193,39 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
     if count == 0:
         raise ValueError("no frames to look for people in")
     reporter.progress("people", count, total or count, "BlazePose")
-    tracks = []
+    tracks, unseen = [], []
     for person in track.finish():
         t = _people_track(person, poses, start, count, (int(W), int(H)), str(label_dir))
-        if t.detected.sum() >= track.settings.min_track_frames:
-            tracks.append(t)
+        if t.detected.sum() < track.settings.min_track_frames:
+            continue
+        if never_seen_by_finder([poses[key][4] for key in person.items], track.settings.min_track_frames):
+            unseen.append([int(person.frames[0]), int(person.frames[-1])])
+            continue
+        tracks.append(t)
     tracks.sort(key=lambda t: -t.prominence)
     stats = {"backend": BACKEND, "detector": detector_ran, "passes": dict(detector.passes),
              "work_size": list(detector.work_size)}
     if warning:
         stats["warning"] = warning
+    if unseen:
+        stats["unseen_by_finder"] = unseen
+        spans = ", ".join(f"{a}-{b}" for a, b in unseen)
+        what = "a track" if len(unseen) == 1 else f"{len(unseen)} tracks"
+        verb = "was" if len(unseen) == 1 else "were"
+        stats["warnings"] = [f"{what} that only BlazePose saw (frames {spans}), never the person finder "
+                             f"({detector_ran}) in any frame it looked at, {verb} left out as false poses"]
     return People(tracks, start, count, (int(W), int(H)), str(union_dir), stats=stats)
+
+
+def never_seen_by_finder(confirmed: list, min_looks: int) -> bool:
+    """A track is a false pose where the person finder looked at it on at least `min_looks` of its
+    frames (confirmed: per pose, True or False where the finder ran, None where it did not) and never
+    found a person there. Two detectors seldom make the same mistake: on the basketball clip
+    BlazePose alone held a body lying in the air between the two players for 27 frames, which
+    MoveNet never saw, while every real track of the ten shared clips and the rendered scenes was
+    also MoveNet's in 6-100% of its frames."""
+    looks = [c for c in confirmed if c is not None]
+    return len(looks) >= min_looks and not any(looks)
 
 
 def _finder_ahead(frames, detector: MultiPoseDetector, pool):
@@ -228,7 +252,7 @@ def _people_track(person, poses, start: int, count: int, image_size, label_dir: 
     boxes = np.zeros((count, 4))
     label = np.zeros(count, np.uint8)
     for frame, key in zip(person.frames, person.items):
-        kp, wl, box, lab = poses[key]
+        kp, wl, box, lab, _ = poses[key]
         if box[3] - box[1] < MIN_PERSON_HEIGHT_FRACTION * H:
             continue   # too small to fit a body to; the union mask still hides it from the camera
         i = frame - start
