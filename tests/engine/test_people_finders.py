@@ -370,6 +370,15 @@ def test_a_track_is_false_where_the_finder_looked_often_enough_and_never_saw_it(
     assert not never_seen_by_finder([None] * 30, 15)                   # no finder: BlazePose alone decides
 
 
+def test_false_poses_are_left_out_only_where_the_finder_sees_someone_else():
+    from tram_engine.people.lite import leave_out_false_poses
+
+    seen, unseen, seldom = [True] + [False] * 19, [False] * 20, [None] * 20 + [False] * 5
+    assert leave_out_false_poses([("a", seen), ("b", unseen), ("c", seldom)], 15) == (["a", "c"], ["b"])
+    assert leave_out_false_poses([("b", unseen)], 15) == (["b"], [])             # the finder sees nobody
+    assert leave_out_false_poses([("b", unseen), ("c", seldom)], 15) == (["b", "c"], [])
+
+
 def test_a_pose_only_blazepose_sees_is_left_out_of_a_real_clip(tmp_path):
     """Frames 150-259 of the basketball clip at its own size: BlazePose holds a body lying in the air
     between the two players for most of frames 176-249, which MoveNet never sees. The two players
@@ -395,4 +404,4 @@ def test_a_pose_only_blazepose_sees_is_left_out_of_a_real_clip(tmp_path):
         assert np.median((boxes[:, 2] - boxes[:, 0]) / (boxes[:, 3] - boxes[:, 1])) < 1.0     # standing players
     (first, last), = people.stats["unseen_by_finder"]
     assert 170 <= first and last <= 255
-    assert "left out as false poses" in people.stats["warnings"][0]
+    assert "frames 1" in people.stats["warnings"][0] and "left out as a false pose" in people.stats["warnings"][0]

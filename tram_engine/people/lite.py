@@ -193,15 +193,14 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
     if count == 0:
         raise ValueError("no frames to look for people in")
     reporter.progress("people", count, total or count, "BlazePose")
-    tracks, unseen = [], []
+    candidates = []
     for person in track.finish():
         t = _people_track(person, poses, start, count, (int(W), int(H)), str(label_dir))
-        if t.detected.sum() < track.settings.min_track_frames:
-            continue
-        if never_seen_by_finder([poses[key][4] for key in person.items], track.settings.min_track_frames):
-            unseen.append([int(person.frames[0]), int(person.frames[-1])])
-            continue
-        tracks.append(t)
+        if t.detected.sum() >= track.settings.min_track_frames:
+            candidates.append((t, [poses[key][4] for key in person.items]))
+    tracks, false_poses = leave_out_false_poses(candidates, track.settings.min_track_frames)
+    unseen = [[int(t.start + np.flatnonzero(t.detected)[0]), int(t.start + np.flatnonzero(t.detected)[-1])]
+              for t in false_poses]
     tracks.sort(key=lambda t: -t.prominence)
     stats = {"backend": BACKEND, "detector": detector_ran, "passes": dict(detector.passes),
              "work_size": list(detector.work_size)}
@@ -210,10 +209,10 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
     if unseen:
         stats["unseen_by_finder"] = unseen
         spans = ", ".join(f"{a}-{b}" for a, b in unseen)
-        what = "a track" if len(unseen) == 1 else f"{len(unseen)} tracks"
-        verb = "was" if len(unseen) == 1 else "were"
+        what, verb, noun = ("a track", "was", "a false pose") if len(unseen) == 1 else (
+            f"{len(unseen)} tracks", "were", "false poses")
         stats["warnings"] = [f"{what} that only BlazePose saw (frames {spans}), never the person finder "
-                             f"({detector_ran}) in any frame it looked at, {verb} left out as false poses"]
+                             f"({detector_ran}) in any frame it looked at, {verb} left out as {noun}"]
     return People(tracks, start, count, (int(W), int(H)), str(union_dir), stats=stats)
 
 
@@ -226,6 +225,17 @@ def never_seen_by_finder(confirmed: list, min_looks: int) -> bool:
     also MoveNet's in 6-100% of its frames."""
     looks = [c for c in confirmed if c is not None]
     return len(looks) >= min_looks and not any(looks)
+
+
+def leave_out_false_poses(candidates: list, min_looks: int) -> tuple[list, list]:
+    """candidates: (track, its poses' finder confirmations). -> (tracks kept, tracks left out): those
+    never seen by the finder, but only where the finder saw at least one of the others (a finder
+    blind to the whole clip says nothing of a pose)."""
+    finder_sees_people = any(any(c is True for c in confirmed) for _, confirmed in candidates)
+    if not finder_sees_people:
+        return [t for t, _ in candidates], []
+    unseen = [never_seen_by_finder(confirmed, min_looks) for _, confirmed in candidates]
+    return ([t for (t, _), u in zip(candidates, unseen) if not u], [t for (t, _), u in zip(candidates, unseen) if u])
 
 
 def _finder_ahead(frames, detector: MultiPoseDetector, pool):
