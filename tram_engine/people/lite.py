@@ -199,8 +199,7 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
         if t.detected.sum() >= track.settings.min_track_frames:
             candidates.append((t, [poses[key][4] for key in person.items]))
     tracks, false_poses = leave_out_false_poses(candidates, track.settings.min_track_frames)
-    unseen = [[int(t.start + np.flatnonzero(t.detected)[0]), int(t.start + np.flatnonzero(t.detected)[-1])]
-              for t in false_poses]
+    unseen = [(t.start + np.flatnonzero(t.detected)[[0, -1]]).tolist() for t in false_poses]
     tracks.sort(key=lambda t: -t.prominence)
     stats = {"backend": BACKEND, "detector": detector_ran, "passes": dict(detector.passes),
              "work_size": list(detector.work_size)}
