@@ -156,3 +156,26 @@ def test_a_pixel_two_masks_claim_goes_to_the_nearer_skeleton():
     # Masks at another size: the landmarks are scaled with them.
     half = paint_labels([a, b], (100, 60), 0.5)
     assert (half[10:55, 52:70] == 2).all() and (half[10:55, 22:48] == 1).all()
+
+
+def test_torso_colours_come_from_the_poses_own_pixels():
+    """Half behind someone, the torso's polygon holds the other's shirt: only the pixels the frame's
+    labels give this pose count, so its colours stay its own."""
+    from tram_engine.people.lite import torso_histogram
+    from tram_engine.people.track import bhattacharyya
+
+    rgb = np.zeros((120, 200, 3), np.uint8)
+    rgb[:, :] = (30, 60, 200)            # her blue shirt
+    rgb[:, 100:] = (200, 40, 30)         # the red shirt of the one in front, over her right half
+    lm = _standing_figure(60, 10, 100)
+    lm[[11, 23], 0], lm[[12, 24], 0] = 70, 130        # her torso spans both shirts
+    box = np.array([60.0, 10.0, 140.0, 110.0])
+    own = np.zeros((120, 200), bool)
+    own[:, :100] = True
+    blue = np.zeros_like(rgb)
+    blue[:, :] = (30, 60, 200)
+    alone = torso_histogram(blue, lm, box)
+    assert bhattacharyya(torso_histogram(rgb, lm, box, own), alone) < 0.05
+    assert bhattacharyya(torso_histogram(rgb, lm, box), alone) > 0.5
+    # A torso whose pixels are all someone else's has no colours of its own.
+    assert torso_histogram(rgb, lm, box, np.zeros_like(own)) is None

@@ -28,8 +28,9 @@ from .track import Tracker, TrackerSettings
 # 5: the ROI landmark model from the mediapipe wheel (its masks thresholded as probabilities);
 # 6: people the finder saw and no pose describes are masked for the camera by their boxes;
 # 7: the pose model looks again behind the people found; tracks fill each other's gaps;
-# 8: a track the person finder never saw is dropped
-BACKEND = "blazepose-full-multi-8"
+# 8: a track the person finder never saw is dropped; 9: torso colours from the pose's own pixels,
+# the closest track and pose paired first
+BACKEND = "blazepose-full-multi-9"
 MASK_WIDTH = 640               # masks are written at most this wide
 MIN_PERSON_HEIGHT_FRACTION = 0.08
 CAMERA_MASK_DILATION = 0.01    # of the mask width: the union mask also hides a person's blurred edges
@@ -38,8 +39,12 @@ DEFAULT_DETECTOR = "movenet"   # the person finder used where its files are inst
 DETECTORS = ("auto", "blazepose", *FINDERS)
 
 
-def torso_histogram(rgb: np.ndarray, landmarks: np.ndarray, box: np.ndarray) -> np.ndarray | None:
-    """Hue-saturation histogram (12x4) of the torso: a colour cue that survives pose changes."""
+def torso_histogram(rgb: np.ndarray, landmarks: np.ndarray, box: np.ndarray,
+                    own: np.ndarray | None = None) -> np.ndarray | None:
+    """Hue-saturation histogram (12x4) of the torso: a colour cue that survives pose changes.
+    own: (H,W) bool, the pixels that are this pose's in the frame's labels; where given, only those
+    count. Half behind someone, the torso's polygon holds mostly the other's shirt (a group of three
+    walkers: a body's own track read 0.71 from it, a track lost 11 frames 0.40, and took it)."""
     H, W = rgb.shape[:2]
     pts = landmarks[list(TORSO), :2]
     mask = np.zeros((H, W), np.uint8)
@@ -49,6 +54,8 @@ def torso_histogram(rgb: np.ndarray, landmarks: np.ndarray, box: np.ndarray) -> 
         x1, y1, x2, y2 = box
         w, h = x2 - x1, y2 - y1
         cv2.rectangle(mask, (int(x1 + 0.3 * w), int(y1 + 0.25 * h)), (int(x2 - 0.3 * w), int(y1 + 0.55 * h)), 255, -1)
+    if own is not None:
+        mask[~own] = 0
     if np.count_nonzero(mask) < 20:
         return None
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
@@ -174,7 +181,9 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
             cv2.imwrite(str(union_dir / f"{index:06d}.png"), cv2.dilate(union, kernel))
             boxes = np.array([d.box * to_source for d in dets]).reshape(-1, 4)
             keypoints = np.array([np.column_stack([d.landmarks[:, :2] * to_source, d.landmarks[:, 2]]) for d in dets])
-            appearance = [torso_histogram(rgb, d.landmarks, d.box) for d in dets]
+            at_work = cv2.resize(labels, detector.work_size, interpolation=cv2.INTER_NEAREST)
+            appearance = [torso_histogram(rgb, d.landmarks, d.box, at_work == n + 1 if d.mask is not None else None)
+                          for n, d in enumerate(dets)]
             confirmed = detector.confirmed or [None] * len(dets)
             for n, d in enumerate(dets):
                 poses[(index, n)] = (keypoints[n], d.world, boxes[n], n + 1, confirmed[n])
