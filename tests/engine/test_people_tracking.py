@@ -255,3 +255,31 @@ def test_lost_person_found_again_at_another_size():
 
     tracks = _run(scene, 80)
     assert len(tracks) == 1 and len(tracks[0].frames) == 72
+
+
+def test_a_track_lost_a_moment_does_not_take_the_body_another_track_fits_better():
+    """Rugby clip, frame 45: the ball carrier's track, lost for 3 frames, could take the player beside
+    him, whose own track fits that body far better, but only if that track then takes a newcomer at
+    the edge of its gate. Matching the closest pairs first leaves the lost track waiting and gives the
+    newcomer a track of his own; a minimum-cost assignment that matches as many tracks as it can
+    moves both identities."""
+    from tram_engine.people.track import bhattacharyya
+
+    carrier, player, newcomer = np.array([1.0, 0, 0, 0]), np.array([0.3, 0.7, 0, 0]), np.array([0, 0.5, 0.5, 0])
+    assert bhattacharyya(carrier, player) < 0.7 and bhattacharyya(carrier, newcomer) > 0.7   # the gates
+    tracker = Tracker()
+    for f in range(10):
+        boxes, kps, apps, items = [], [], [], []
+        for who, cx, app in (("player", 100 + 10 * f, player), ("carrier", 270, carrier)):
+            if who == "carrier" and f >= 8:
+                continue        # bent over the ball: no pose for frames 8 and 9
+            box, kp = _person(cx, 300)
+            boxes.append(box), kps.append(kp), apps.append(app), items.append((f, who))
+        tracker.update(f, np.array(boxes), np.array(kps), apps, items)
+    (b_player, k_player), (b_new, k_new) = _person(210, 300), _person(130, 300)
+    tracker.update(10, np.array([b_player, b_new]), np.array([k_player, k_new]), [player, newcomer],
+                   [(10, "player"), (10, "newcomer")])
+    last = {t.items[0][1]: t.items[-1] for t in tracker.tracks}
+    assert last["player"] == (10, "player")
+    assert last["carrier"] == (7, "carrier")
+    assert last["newcomer"] == (10, "newcomer")

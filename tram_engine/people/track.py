@@ -1,7 +1,9 @@
 """Identities across frames: each track is one person for the whole take (numpy + scipy only).
 
 Per frame, detections (boxes, keypoints, an appearance vector) are matched to tracks in three
-rounds with the Hungarian method: first the confirmed tracks seen in the last few frames (box
+rounds, each pairing the closest track and detection first (a minimum-cost assignment that pairs as
+many as it can gives a body to a track lost a moment ago, and the body's own track a newcomer at the
+edge of its gate): first the confirmed tracks seen in the last few frames (box
 overlap with the predicted box, keypoint distance, appearance, which also gates), then the
 tentative tracks by the same cost, then the lost tracks
 (predicted position and size, with a gate that widens with the time lost, and appearance:
@@ -18,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from .boxes import box_iou, keypoint_distance
 
@@ -94,6 +95,13 @@ def bhattacharyya(a: np.ndarray | None, b: np.ndarray | None) -> float:
     return float(np.sqrt(max(0.0, 1.0 - bc)))
 
 
+def greedy_pairs(cost: np.ndarray) -> list[tuple[int, int]]:
+    """(row, column) pairs of feasible cost, cheapest first."""
+    rows, cols = np.nonzero(cost < INFEASIBLE)
+    order = np.argsort(cost[rows, cols], kind="stable")
+    return [(int(rows[k]), int(cols[k])) for k in order]
+
+
 class Tracker:
     def __init__(self, settings: TrackerSettings | None = None):
         self.settings = settings or TrackerSettings()
@@ -138,14 +146,17 @@ class Tracker:
                 continue
             cost = np.array([[cost_fn(t, frame, boxes[d], keypoints[d], appearance[d]) for d in free]
                              for t in group])
-            rows, cols = linear_sum_assignment(cost)
-            taken = set()
-            for r, c in zip(rows, cols):
+            taken, matched = set(), set()
+            for r, c in greedy_pairs(cost):
                 d = free[c]
-                if cost[r, c] < INFEASIBLE and not (group is recent and self._looks_like_lost(
-                        group[r], lost, frame, boxes[d], keypoints[d], appearance[d])):
-                    self._add(group[r], frame, boxes[d], keypoints[d], appearance[d], items[d])
-                    taken.add(d)
+                if r in matched or d in taken:
+                    continue
+                if group is recent and self._looks_like_lost(group[r], lost, frame, boxes[d], keypoints[d],
+                                                              appearance[d]):
+                    continue
+                self._add(group[r], frame, boxes[d], keypoints[d], appearance[d], items[d])
+                taken.add(d)
+                matched.add(r)
             free = [d for d in free if d not in taken]
         for d in free:
             track = _Track(self._next_key)
