@@ -1,6 +1,7 @@
 """The people stage against a rendered scene's ground truth (per-person masks in gt.npz).
 
-Per ground-truth person: frames visible, frames covered by its main track, the tracks that hold it
+Per ground-truth person: frames visible, frames covered by its main track (with a pose, and also
+counting the track's short gaps that have this person at both ends), the tracks that hold it
 (fragmentation), identity switches (a track moving from one person to another), and the IoU of the
 track's own mask with the rendered mask. Not a test.
 
@@ -21,6 +22,7 @@ MIN_VISIBLE_PIXELS = 400    # a person with fewer rendered pixels is not counted
 MATCH_IOU = 0.3             # a track's frame belongs to the person its mask overlaps this well
 SUSTAINED = 5               # frames on another person that make a switch more than a flicker at an overlap
 MOSTLY_SEEN = 0.5           # share of a person's joints not hidden by someone else that counts as mostly seen
+BRIDGE_FRAMES = 15          # a track's gap this short, on one person at both ends, holds that person through it
 
 
 def joints_seen(gt) -> np.ndarray:
@@ -41,6 +43,17 @@ def joints_seen(gt) -> np.ndarray:
                     uu, vv = np.clip(u + du, 0, w - 1), np.clip(v + dv, 0, h - 1)
                     own |= inside & (masks[f, vv, uu] == k + 1)
             out[k, f] = own.mean()
+    return out
+
+
+def bridged(owner: np.ndarray, k: int, most: int = BRIDGE_FRAMES) -> np.ndarray:
+    """(F,) bool: frames in a gap of the track of at most `most` frames whose detected frames on
+    either side both show person k (the track holds k through an occlusion, with no pose there)."""
+    out = np.zeros(len(owner), bool)
+    seen = np.flatnonzero(owner >= 0)
+    for a, b in zip(seen[:-1], seen[1:]):
+        if 1 < b - a <= most + 1 and owner[a] == k and owner[b] == k:
+            out[a + 1:b] = True
     return out
 
 
@@ -74,8 +87,10 @@ def evaluate(gt, people) -> tuple[list[dict], dict]:
         mostly = visible & (seen[k] >= MOSTLY_SEEN)
         covered_mostly = int(((owner[main] == k) & mostly).sum()) if main is not None else 0
         ious = iou[main][(owner[main] == k) & visible] if main is not None else np.zeros(0)
+        held = int((bridged(owner[main], k) & visible).sum()) if main is not None else 0
         rows.append({"person": k + 1, "visible": int(visible.sum()), "track": main, "covered": covered,
                      "coverage": covered / max(int(visible.sum()), 1), "tracks_holding": len(holders),
+                     "coverage_bridged": (covered + held) / max(int(visible.sum()), 1),
                      "mostly_seen": int(mostly.sum()),
                      "coverage_mostly_seen": covered_mostly / max(int(mostly.sum()), 1),
                      "mask_iou": float(ious.mean()) if len(ious) else 0.0})
@@ -130,12 +145,13 @@ def main():
     print(f"{Path(args.scene).name}: {summary['tracks']} tracks, {summary['identity_switches']} identity switches "
           f"({summary['sustained_switches']} held for {SUSTAINED}+ frames)")
     print(f"{'person':>6} {'visible':>7} {'detected':>8} {'track':>5} {'covered':>7} {'coverage':>8} {'tracks':>6} "
-          f"{'mask IoU':>8} {'mostly seen':>11} {'coverage there':>14}")
+          f"{'mask IoU':>8} {'mostly seen':>11} {'coverage there':>14} {'with gaps':>9}")
     for r in rows:
         print(f"{r['person']:>6} {r['visible']:>7} {r['detected']:>8} {str(r['track']):>5} {r['covered']:>7} "
               f"{r['coverage']:>8.1%} {r['tracks_holding']:>6} {r['mask_iou']:>8.3f} {r['mostly_seen']:>11} "
-              f"{r['coverage_mostly_seen']:>14.1%}")
-    print(f"(mostly seen: at least {MOSTLY_SEEN:.0%} of the person's joints show in the rendered mask)")
+              f"{r['coverage_mostly_seen']:>14.1%} {r['coverage_bridged']:>9.1%}")
+    print(f"(mostly seen: at least {MOSTLY_SEEN:.0%} of the person's joints show in the rendered mask; with gaps: "
+          f"also the frames of the track's gaps of at most {BRIDGE_FRAMES} frames that have this person at both ends)")
 
 
 if __name__ == "__main__":
