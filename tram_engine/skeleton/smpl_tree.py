@@ -60,10 +60,11 @@ def forward_kinematics(rest_joints: np.ndarray, local_rotations: np.ndarray,
     return P, G
 
 
-def frame_runs(frames: np.ndarray) -> list[slice]:
-    """Slices of consecutive frame indices (a track's detections can have gaps)."""
+def frame_runs(frames: np.ndarray, max_step: float = 1) -> list[slice]:
+    """Slices of consecutive frame indices (a track's detections can have gaps); with max_step > 1,
+    gaps up to that many frames from one detection to the next stay inside a run."""
     frames = np.asarray(frames)
-    breaks = np.flatnonzero(np.diff(frames) != 1) + 1
+    breaks = np.flatnonzero((np.diff(frames) > max_step) | (np.diff(frames) < 1)) + 1
     edges = np.concatenate([[0], breaks, [len(frames)]])
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 

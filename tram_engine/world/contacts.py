@@ -86,9 +86,8 @@ def smooth_depth_along_rays(root: np.ndarray, centres: np.ndarray, frames: np.nd
     out = np.array(root, dtype=np.float64)
     frames = np.asarray(frames)
     k2 = (sigma_frames ** 2 / (2 * np.log(2))) ** 2
-    breaks = np.flatnonzero(np.diff(frames) > max_gap_frames) + 1
-    for part in np.split(np.arange(len(frames)), breaks):
-        n = len(part)
+    for part in frame_runs(frames, max_gap_frames):
+        n = part.stop - part.start
         if n < 3:
             continue
         C = np.asarray(centres[part], dtype=np.float64)
