@@ -121,7 +121,7 @@ def main():
             counts, wall, cpu, tracks, stats = run_stage(detector, clip, len(frames), sampled)
             label = f"stage[{detector}]"
             cells.append(f"{label}: {score(counts, visible)} {tracks} tracks ({wall:.0f}/{cpu:.0f} ms)"
-                         + (f" [{stats['warning']}]" if stats.get("warning") else ""))
+                         + (f" [{'; '.join(stats['warnings'])}]" if stats.get("warnings") else ""))
             totals.setdefault(label, []).append((counts, visible, cpu))
         print(f"{clip.name} (visible {visible or '?'}, {len(sampled)} frames)")
         for cell in cells:

@@ -165,7 +165,7 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         people_stage.finish(folder / "people.npz")
     tracks, selection_warnings = select_people(people.tracks, options.people, options.max_people)
     # the person finder not installed (BlazePose alone ran), tracks left out as false poses
-    selection_warnings[:0] = [*filter(None, [people.stats.get("warning")]), *people.stats.get("warnings", [])]
+    selection_warnings[:0] = people.stats.get("warnings", [])
     if not tracks:
         raise NoPersonError(f"{video}: no person found in frames {start}..{end - 1}")
     detected = float(tracks[0].detected.mean())

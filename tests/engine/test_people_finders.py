@@ -122,6 +122,18 @@ def test_choice_falls_back_to_blazepose_with_a_warning(tmp_path):
         choose_finder("yolo", tmp_path)
 
 
+def test_the_fallback_warning_is_among_the_people_stages_warnings(tmp_path, monkeypatch):
+    pytest.importorskip("mediapipe")
+    from tram_engine.people.lite import detect_people
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    frames = [np.full((120, 160, 3), 90, np.uint8)] * 3
+    people = detect_people(iter(frames), tmp_path / "out", (160, 120), total=3, models_dir=tmp_path / "models")
+    assert people.stats["detector"] == "blazepose"
+    (warning,) = people.stats["warnings"]
+    assert "movenet not installed" in warning
+
+
 def _detection_of(person: PersonBox) -> Detection:
     lm = np.zeros((33, 3))
     lm[:, :2] = person.keypoints[11:13, :2].mean(axis=0)     # the landmarks COCO lacks: at the hips

@@ -331,6 +331,9 @@ class MultiPoseDetector:
             for x, y, side in self._tiles:
                 dets += self._crop(rgb, x, y, side, self._crop_landmarker(4), "scan")
         dets = merge_duplicates(dets)
-        self.unposed = [p.box for p in people if not found_already(p, dets)]
-        self.confirmed = [any(found_already(p, [d]) for p in people) for d in dets] if finder_ran else None
+        is_pose = np.zeros((len(people), len(dets)), bool)      # finder's person i is pose j
+        for i, p in enumerate(people):
+            is_pose[i] = [found_already(p, [d]) for d in dets]
+        self.unposed = [p.box for p, row in zip(people, is_pose) if not row.any()]
+        self.confirmed = is_pose.any(axis=0).tolist() if finder_ran else None
         return dets

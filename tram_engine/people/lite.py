@@ -212,15 +212,14 @@ def detect_people(frames, out_dir: str | Path, image_size: tuple, start: int = 0
     tracks.sort(key=lambda t: -t.prominence)
     stats = {"backend": BACKEND, "detector": detector_ran, "passes": dict(detector.passes),
              "work_size": list(detector.work_size)}
-    if warning:
-        stats["warning"] = warning
+    stats["warnings"] = [warning] if warning else []
     if unseen:
         stats["unseen_by_finder"] = unseen
         spans = ", ".join(f"{a}-{b}" for a, b in unseen)
         what, verb, noun = ("a track", "was", "a false pose") if len(unseen) == 1 else (
             f"{len(unseen)} tracks", "were", "false poses")
-        stats["warnings"] = [f"{what} that only BlazePose saw (frames {spans}), never the person finder "
-                             f"({detector_ran}) in any frame it looked at, {verb} left out as {noun}"]
+        stats["warnings"].append(f"{what} that only BlazePose saw (frames {spans}), never the person finder "
+                                 f"({detector_ran}) in any frame it looked at, {verb} left out as {noun}")
     return People(tracks, start, count, (int(W), int(H)), str(union_dir), stats=stats)
 
 
