@@ -73,3 +73,24 @@ def test_a_scale_cue_that_implies_impossible_motion_is_rejected():
     assert scale is not None and ("planted_feet" in diag["cues"] or "every scale cue" in " ".join(warnings))
     _, _, given = _people_scale(cam_R, cam_C, [body], 0, 30.0, floor_known=True, height=1.75)
     assert not any("adult's height" in w for w in given)
+
+
+def test_a_scale_cue_that_implies_implausible_motion_gives_way_to_one_that_does_not(monkeypatch):
+    """Both cues possible, but the floor's would carry a handheld camera at 6 m/s (the checks allow 4)
+    and the planted feet's at 3: the planted feet's scale is used, and the warning says why."""
+    import tram_engine.world.scene as scene
+
+    F = 40
+    body = _walker(1, range(F), 0.0, 1.5, 0.0, template_rest_joints(1.75))
+    cam_R = np.tile(LEVEL, (F, 1, 1))
+    cam_C = np.stack([np.arange(F) / 30.0, np.zeros(F), np.zeros(F)], 1)     # 1 unit/s
+    monkeypatch.setattr(scene, "scale_from_people",
+                        lambda views, floor_known: (None, {"floor_scale": 6.0, "sliding_scale": 3.0}))
+    scale, diag, warnings = scene._people_scale(cam_R, cam_C, [body], 0, 30.0, floor_known=True, height=None)
+    assert scale == 3.0 and diag["used_cue"] == "planted_feet" and diag["rejected_cues"] == []
+    assert any(w.startswith("the floor scale (6) would move") and "planted feet scale (3) is used" in w
+               for w in warnings)
+    monkeypatch.setattr(scene, "scale_from_people",
+                        lambda views, floor_known: (None, {"floor_scale": 3.5, "sliding_scale": 2.0}))
+    scale, diag, _ = scene._people_scale(cam_R, cam_C, [body], 0, 30.0, floor_known=True, height=None)
+    assert scale == 3.5 and diag["used_cue"] == "floor"      # both plausible: the floor stays first

@@ -215,8 +215,18 @@ def _people_scale(R, C, bodies: list[BodyTrack], start: int, fps: float, floor_k
                 for name in sorted(rejected)]
     if not cues:
         return None, out, warnings
-    used = kept[0] if kept else min(cues, key=lambda n: implied[n][0])
+    # Short of impossible, a cue that moves the person or the camera faster than the plausibility checks
+    # allow gives way to one that does not (a fisheye clip's floor, bent by the lens, carried the
+    # handheld camera at 6.2 m/s, the planted feet's scale at 3.7).
+    plausible = [n for n in kept if implied[n][0] <= LIMITS.root_speed_p95_mps
+                 and implied[n][1] <= LIMITS.camera_speed_p95_mps]
+    used = (plausible or kept)[0] if kept else min(cues, key=lambda n: implied[n][0])
     out.update(source="people:floor" if used == "floor" else "people:foot-sliding", used_cue=used)
+    if kept and used != kept[0]:
+        first = kept[0].replace("_", " ")
+        warnings.append(f"the {first} scale ({cues[kept[0]]:.3g}) would move the person at {implied[kept[0]][0]:.1f} "
+                        f"m/s and the camera at {implied[kept[0]][1]:.1f} m/s: the {used.replace('_', ' ')} scale "
+                        f"({cues[used]:.3g}) is used instead")
     if len(kept) == 2 and abs(np.log(cues["floor"] / cues["planted_feet"])) > np.log(1.3):
         warnings.append(f"scale from the floor ({cues['floor']:.3g}) and from planted feet "
                         f"({cues['planted_feet']:.3g}) disagree by more than 30%")
