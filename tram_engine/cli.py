@@ -147,6 +147,19 @@ def _people_choice(text: str):
         raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
+def _fisheye_choice(text: str):
+    """--fisheye's value: "auto" (measured) or the fisheye's focal in pixels."""
+    if text == "auto":
+        return text
+    try:
+        focal = float(text)
+    except ValueError:
+        focal = float("nan")
+    if not focal > 0 or focal == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: the fisheye's focal must be a positive number of pixels, or auto")
+    return focal
+
+
 def _cmd_reconstruct(args) -> int:
     from pathlib import Path
 
@@ -168,7 +181,7 @@ def _cmd_reconstruct(args) -> int:
                                  depth_model=args.depth_model, camera_backend=args.camera_backend,
                                  body_backend=args.body_backend, people_backend=args.people_backend,
                                  models=args.models, cache_dir=args.cache, people=args.people,
-                                 max_people=args.max_people, frames=args.frames)
+                                 max_people=args.max_people, frames=args.frames, fisheye=args.fisheye)
     try:
         result = reconstruct(video, output, options, reporter=reporter)
     except NoPersonError as exc:
@@ -277,7 +290,8 @@ def _bench_real(args) -> int:
     def options():
         return ReconstructOptions(backend=args.backend, models=args.models, depth_model=args.depth_model,
                                   device=args.device, precision=args.precision, camera_backend=args.camera_backend,
-                                  body_backend=args.body_backend, people_backend=args.people_backend)
+                                  body_backend=args.body_backend, people_backend=args.people_backend,
+                                  fisheye=args.fisheye)
 
     runs = run_bench(args.data, end=args.end or None, work=args.work, pictures=args.pictures,
                      log=lambda m: print(m, file=sys.stderr), options_factory=options)
@@ -396,6 +410,10 @@ def _add_reconstruct_options(p: argparse.ArgumentParser) -> argparse.ArgumentPar
                            "or the real one with --sensor-width")
     lens.add_argument("--sensor-width", type=float, dest="sensor_width_mm", metavar="MM",
                       help="with --lens: the sensor's width across the picture, in mm")
+    lens.add_argument("--fisheye", nargs="?", const="auto", type=_fisheye_choice, metavar="PX",
+                      help="the lens is a fisheye (action cameras): frames are undistorted first (equidistant "
+                           "model, centred); PX is its focal in pixels, measured from the picture's straight "
+                           "edges when not given")
     p.add_argument("--height", type=float, help="the person's height in metres, when known")
     p.add_argument("--capture-fps", type=float, metavar="FPS",
                    help="the rate the footage was filmed at, where it plays slower (slow motion: e.g. 120 for a "
@@ -510,6 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
     for stage in ("people", "camera", "body"):
         p.add_argument(f"--{stage}-backend", choices=("lite", "paper"),
                        help=f"real: override --backend for the {stage} stage, as in `tram reconstruct`")
+    p.add_argument("--fisheye", nargs="?", const="auto", type=_fisheye_choice, metavar="PX",
+                   help="real: every clip was filmed through a fisheye, as in `tram reconstruct`")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_bench)
 

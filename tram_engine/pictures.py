@@ -92,10 +92,14 @@ def _top_view(result, size: tuple) -> np.ndarray:
 
 def contact_sheet(result, path: str | Path, count: int = 8, video: str | Path | None = None) -> Path:
     """Writes the picture (PNG) and returns its path; frames come from the result's video (or video)."""
+    from dataclasses import replace
+
     from .video import open_frames
+    from .video.fisheye import lens_of
 
     wanted = _pick_frames(result, count)
     source = open_frames(video or result.source.video)
+    source = replace(source, lens=lens_of(result))     # a fisheye's frames as the people were fitted to them
     scale = THUMB_WIDTH / result.source.width
     size = (THUMB_WIDTH, int(round(result.source.height * scale)))
     thumbs = {}

@@ -15,7 +15,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +67,7 @@ class ReconstructOptions:
     min_detected_fraction: float = 0.2   # of the main person's frames
     people: str = "all"              # all, main, or N: the N most prominent people
     max_people: int = 8              # beyond it the most prominent, with a warning
+    fisheye: float | str | None = None   # "auto" (focal measured) or its focal in pixels: frames are undistorted
 
     def stage_backend(self, stage: str) -> str:
         if stage == "people":    # TRAM's people stage is opt-in until it is complete
@@ -136,6 +137,12 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         raise ValueError(f"{video}: frame range {start}..{end} is empty (the video has {source.frame_count} frames)")
     focal = focal_pixels(source.width, source.height, options.focal, options.fov, options.lens_mm,
                          options.sensor_width_mm)
+    lens, lens_info, lens_warnings = _fisheye_lens(source, start, end, options, focal)
+    if lens is not None:
+        source = replace(source, lens=lens)
+        focal = lens.focal          # the undistorted picture's focal is the fisheye's
+    for message in lens_warnings:
+        reporter.warning(message)
     if options.capture_fps is not None and not options.capture_fps > 0:
         raise ValueError(f"--capture-fps {options.capture_fps:g}: the rate it was filmed at must be positive")
     output = Path(output)
@@ -150,7 +157,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     people_key = (PEOPLE_BACKEND, resolve_detector("auto", options.models)[0]) if people_backend == "lite" else (
         PAPER_PEOPLE_BACKEND, *(_file_fingerprint(paper_files[name]) for name in PAPER_PEOPLE_FILES), options.precision)
     people_stage = _Stage(cache, "people", _key(__version__, fingerprint, start, end, *people_key,
-                                                *(("frames", options.frames),) if options.frames != "decoded" else ()))
+                                                *(("frames", options.frames),) if options.frames != "decoded" else (),
+                                                *(("fisheye", lens.focal),) if lens is not None else ()))
     if people_stage.done:
         people = load_people(people_stage.dir / "people.npz")
     else:
@@ -197,6 +205,8 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
                                  reporter=reporter, start=start, workdir=str(folder / "work"),
                                  backend=camera_backend, weights=paper_files.get("droid"),
                                  device=device)
+        if lens is not None:
+            camera.focal_source = f"fisheye:{lens_info['focal_source']}"
         shutil.rmtree(folder / "work", ignore_errors=True)
         if paper_files.get("depth") and not camera.static:
             _depth_scale(camera, source, start, end, people, options, reporter)
@@ -235,12 +245,57 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     # TRAM's people stage gives boxes and masks, no 2D keypoints to judge a reprojection or stance by.
     keypoints = {t.track_id: smpl_keypoints(t) for t in tracks if t.landmarks[..., 2].any()}
     result = compose_world(camera, bodies, source, video, (start, end), options, keypoints)
-    result.warnings += precision_warnings + selection_warnings
+    result.warnings += precision_warnings + lens_warnings + selection_warnings
+    if lens_info:
+        result.extra["lens"] = lens_info
     result.extra["people"] = {"tracked": len(people.tracks), "reconstructed": track_ids, **people.stats}
     _say_what_is_implausible(result, keypoints)
     save_result(result, result_path)
     reporter.progress("world", 1, 1, "done")
     return result
+
+
+def _fisheye_lens(source, start: int, end: int, options: ReconstructOptions, focal: float | None):
+    """(FisheyeLens or None, the result's lens entry, warnings). Without --fisheye the frames are only
+    looked at: edges that a fisheye's undistortion straightens give a warning."""
+    from .video.fisheye import FisheyeLens, measure_fisheye, sample_frames
+
+    choice = options.fisheye
+    centre = (source.width / 2, source.height / 2)
+    if choice is None:
+        measured = measure_fisheye(sample_frames(source, start, end))
+        if not measured.fisheye_like:
+            return None, {}, []
+        info = {"model": "pinhole", "plumb_line_focal_px": measured.focal, "plumb_line_ratio": measured.ratio}
+        return None, info, [
+            f"straight lines in the picture bend as through a fisheye lens (undistorted at {measured.focal:.0f} px "
+            f"they come out {1 - measured.ratio:.0%} straighter): if it is one, give --fisheye, or the camera, the "
+            "floor and the people's depth are bent with it"]
+    if focal is not None:
+        raise ValueError("--fisheye takes the fisheye's own focal (--fisheye PX): give it instead of "
+                         "--focal, --fov or --lens")
+    warnings = []
+    if choice == "auto":
+        measured = measure_fisheye(sample_frames(source, start, end))
+        if measured.focal is not None:
+            f, how = measured.focal, "plumb-line"
+            if not measured.fisheye_like:
+                warnings.append(f"the picture's edges barely say the fisheye's focal ({measured.pieces} straight "
+                                f"pieces, {1 - measured.ratio:.0%} straighter at {f:.0f} px): give --fisheye PX if you "
+                                "know it")
+        else:
+            # An action camera's fisheye: about 120 degrees across the long side.
+            f, how = max(source.width, source.height) / 2 / np.radians(60), "assumed"
+            warnings.append(f"no straight edges to measure the fisheye by: a 120-degree fisheye ({f:.0f} px) is "
+                            "assumed; give --fisheye PX if you know it")
+    else:
+        f, how = float(choice), "user"
+        if not np.isfinite(f) or f <= 0:
+            raise ValueError(f"--fisheye {choice}: the fisheye's focal must be a positive number of pixels")
+    warnings.append(f"the frames were undistorted as through an equidistant fisheye of {f:.0f} px: the camera and "
+                    "the people fit the undistorted picture, so over the original video they line up only near "
+                    "its centre")
+    return FisheyeLens(f, centre), {"model": "fisheye-equidistant", "focal_px": f, "focal_source": how}, warnings
 
 
 def _say_what_is_implausible(result: Result, keypoints: dict) -> None:

@@ -76,7 +76,7 @@ class CameraTrack:
     static: bool = False
     scale: float = 1.0
     scale_source: str = "unknown"     # e.g. "metric-depth:zoed_n", "people", "gt", "none"
-    focal_source: str = "unknown"     # "user", "estimated:<how>", "default"
+    focal_source: str = "unknown"     # "user", "estimated:<how>", "default", "fisheye:<how>"
     focal_scale: np.ndarray | None = None   # (F,) each frame's focal over intrinsics' (a zoom); None: fixed
 
     def intrinsics_at(self, rows) -> np.ndarray:

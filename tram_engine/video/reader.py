@@ -41,13 +41,25 @@ class FrameSource:
     files: list | None = None  # folder sources: the frame files, in order
     warnings: list = field(default_factory=list)
     mode: str = "decoded"      # one of FRAME_MODES
+    lens: object = None        # a tram_engine.video.fisheye.FisheyeLens: frames come as its pinhole picture
+    _maps: tuple | None = field(default=None, repr=False, compare=False)
 
     def frames(self, start: int = 0, end: int | None = None, step: int = 1) -> Iterator[tuple[int, np.ndarray]]:
         """(index, BGR uint8 image) for index in [start, end) with the given step; with mode "tram"
-        each image has been through TRAM's JPEG round trip."""
+        each image has been through TRAM's JPEG round trip; with a lens, undistorted after."""
+        frames = self._decoded(start, end, step)
         if self.mode == "tram":
-            return ((i, jpeg_round_trip(img)) for i, img in self._decoded(start, end, step))
-        return self._decoded(start, end, step)
+            frames = ((i, jpeg_round_trip(img)) for i, img in frames)
+        if self.lens is not None:
+            frames = ((i, self._undistort(img)) for i, img in frames)
+        return frames
+
+    def _undistort(self, image: np.ndarray) -> np.ndarray:
+        import cv2
+
+        if self._maps is None:
+            self._maps = self.lens.undistort_maps((self.width, self.height))
+        return cv2.remap(image, *self._maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
     def _decoded(self, start: int, end: int | None, step: int) -> Iterator[tuple[int, np.ndarray]]:
         import cv2
