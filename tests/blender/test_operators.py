@@ -255,6 +255,10 @@ def test_reconstruct_request_passes_the_lens_choice(clean_scene, tmp_path):
     assert lens_choice(wm) == ("--lens", 26.0)
     wm.tram_lens, wm.tram_focal_px = "PIXELS", 1962.0
     assert lens_choice(wm) == ("--focal", 1962.0)
+    wm.tram_lens = "FISHEYE"
+    settings = Settings(engine_python="/usr/bin/python3", cache_dir=str(tmp_path), lens=lens_choice(wm))
+    command = make_request(bpy.context, source, settings).command
+    assert command[command.index("--fisheye") + 1] == "auto"
     wm.tram_lens = "AUTO"
     assert "--capture-fps" not in command
     settings = Settings(engine_python="/usr/bin/python3", cache_dir=str(tmp_path), capture_fps=119.88)
@@ -280,7 +284,8 @@ def test_panel_draws_the_lens_value_of_the_chosen_kind(clean_scene):
     from tram_blender.ui.panels import draw_tram_panel
 
     wm = bpy.context.window_manager
-    for choice, field in (("AUTO", None), ("PIXELS", "tram_focal_px"), ("FOV", "tram_fov_deg"), ("MM", "tram_lens_mm")):
+    for choice, field in (("AUTO", None), ("PIXELS", "tram_focal_px"), ("FOV", "tram_fov_deg"), ("MM", "tram_lens_mm"),
+                          ("FISHEYE", None)):
         wm.tram_lens = choice
         drawn = []
         draw_tram_panel(_PropLayout(drawn), bpy.context)

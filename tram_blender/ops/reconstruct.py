@@ -47,7 +47,7 @@ def make_request(context, source: VideoSource, settings) -> ReconstructRequest:
     args += ["--people", str(settings.people), "--max-people", str(settings.max_people)]
     if settings.lens:
         flag, value = settings.lens
-        args += [flag, f"{value:g}"]
+        args += [flag, value if isinstance(value, str) else f"{value:g}"]
     if settings.capture_fps > 0:
         args += ["--capture-fps", f"{settings.capture_fps:g}"]
     return ReconstructRequest(source, output, engine_command(settings.engine_python, *args))
@@ -253,6 +253,8 @@ LENS_FLAGS = {"PIXELS": ("--focal", "tram_focal_px"), "FOV": ("--fov", "tram_fov
 def lens_choice(wm) -> tuple:
     """The panel's Lens choice as the engine's option and value, or () to let the engine estimate it."""
     choice = getattr(wm, "tram_lens", "AUTO")
+    if choice == "FISHEYE":
+        return "--fisheye", "auto"      # the engine measures the fisheye's focal
     if choice not in LENS_FLAGS:
         return ()
     flag, prop = LENS_FLAGS[choice]
@@ -265,7 +267,9 @@ def register():
         ("AUTO", "Estimate", "The engine estimates the focal length from the footage"),
         ("PIXELS", "Pixels", "Focal length in pixels"),
         ("FOV", "Field of View", "Horizontal field of view"),
-        ("MM", "35 mm Equiv.", "Focal length in mm, 35 mm equivalent (as phone specifications give it)")])
+        ("MM", "35 mm Equiv.", "Focal length in mm, 35 mm equivalent (as phone specifications give it)"),
+        ("FISHEYE", "Fisheye", "An action camera's fisheye: the engine undistorts the frames, measuring the lens "
+                               "from the footage's straight edges")])
     wm.tram_focal_px = FloatProperty(name="Focal", default=1000.0, min=1.0, max=100000.0,
                                      description="Focal length in pixels of the video")
     wm.tram_fov_deg = FloatProperty(name="FOV", default=70.0, min=1.0, max=170.0,

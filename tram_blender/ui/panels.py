@@ -33,7 +33,7 @@ def draw_tram_panel(layout, context) -> None:
             layout.prop(wm, "tram_max_people")
         row = layout.row(align=True)
         row.prop(wm, "tram_lens", text="Lens")
-        if wm.tram_lens != "AUTO":
+        if wm.tram_lens in LENS_FLAGS:
             row.prop(wm, LENS_FLAGS[wm.tram_lens][1], text="")
         layout.prop(wm, "tram_capture_fps")
     col = layout.column(align=True)
