@@ -1,5 +1,6 @@
 """Fisheye footage: the equidistant model, undistorted frames, and the focal measured from straight edges."""
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import cv2
@@ -75,6 +76,8 @@ def test_frames_come_undistorted_and_the_straight_edges_back(tmp_path):
         return float((np.abs(img.astype(int) - 90).max(axis=2)[lines] > 30).mean())
 
     assert on_lines(undistorted) > 0.8 and on_lines(fisheye) < 0.4
+    (_, other), = list(replace(source, lens=FisheyeLens(600.0, (W / 2, H / 2))).frames())   # its own maps
+    assert on_lines(other) < 0.6
 
 
 def _source(tmp_path, picture):

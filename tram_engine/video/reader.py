@@ -42,7 +42,7 @@ class FrameSource:
     warnings: list = field(default_factory=list)
     mode: str = "decoded"      # one of FRAME_MODES
     lens: object = None        # a tram_engine.video.fisheye.FisheyeLens: frames come as its pinhole picture
-    _maps: tuple | None = field(default=None, repr=False, compare=False)
+    _maps: tuple | None = field(default=None, init=False, repr=False, compare=False)   # for `lens`, made on first use
 
     def frames(self, start: int = 0, end: int | None = None, step: int = 1) -> Iterator[tuple[int, np.ndarray]]:
         """(index, BGR uint8 image) for index in [start, end) with the given step; with mode "tram"
