@@ -34,6 +34,7 @@ from .people.paper.stage import BACKEND as PAPER_PEOPLE_BACKEND
 from .people.paper.stage import MODEL_FILES as PAPER_PEOPLE_FILES
 from .progress import NullReporter
 from .video import open_frames
+from .video.fisheye import write_pinhole_video
 from .world.scene import compose_world, jsonable
 
 
@@ -246,6 +247,12 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
     keypoints = {t.track_id: smpl_keypoints(t) for t in tracks if t.landmarks[..., 2].any()}
     result = compose_world(camera, bodies, source, video, (start, end), options, keypoints)
     result.warnings += precision_warnings + lens_warnings + selection_warnings
+    if lens is not None:
+        # The Blender camera's background: the picture the camera and the people were fitted to.
+        pinhole_video = result_path.with_name(f"{result_path.stem}.undistorted.mp4")
+        reporter.progress("world", 0, 1, "writing the undistorted video")
+        write_pinhole_video(source, start, end, pinhole_video)
+        lens_info.update(undistorted_video=str(pinhole_video.resolve()), undistorted_first_frame=start)
     if lens_info:
         result.extra["lens"] = lens_info
     result.extra["people"] = {"tracked": len(people.tracks), "reconstructed": track_ids, **people.stats}
@@ -293,8 +300,8 @@ def _fisheye_lens(source, start: int, end: int, options: ReconstructOptions, foc
         if not np.isfinite(f) or f <= 0:
             raise ValueError(f"--fisheye {choice}: the fisheye's focal must be a positive number of pixels")
     warnings.append(f"the frames were undistorted as through an equidistant fisheye of {f:.0f} px: the camera and "
-                    "the people fit the undistorted picture, so over the original video they line up only near "
-                    "its centre")
+                    "the people fit the undistorted picture (written beside the result as .undistorted.mp4, the "
+                    "Blender camera's background), not the original video's edges")
     return FisheyeLens(f, centre), {"model": "fisheye-equidistant", "focal_px": f, "focal_source": how}, warnings
 
 

@@ -1,5 +1,7 @@
 """Scene building, checked by evaluating the rig and the camera inside Blender."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from bpy_extras.object_utils import world_to_camera_view
@@ -272,3 +274,28 @@ def test_contact_flags_travel_with_the_armature(clean_scene, rng):
     built = build_take(bpy.context, result, BuildOptions(frame_offset=3))
     scene_frames = np.asarray(person.frames) + 3
     np.testing.assert_array_equal(stored_contacts(built.armatures[0], scene_frames), person.contacts)
+
+
+def test_a_fisheye_takes_background_is_the_undistorted_video(clean_scene, rng, tmp_path):
+    """The camera was fitted to the undistorted frames [start, end): those are its background, their
+    first frame under the take's first frame. Without that copy, the source video."""
+    import cv2
+
+    def write(path, frames):
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (64, 48))
+        for _ in range(frames):
+            writer.write(np.zeros((48, 64, 3), np.uint8))
+        writer.release()
+        return str(path)
+
+    result = random_result(rng, num_frames=10, num_people=1)
+    start = result.source.frame_range[0]
+    result.source.video = write(tmp_path / "gopro.mp4", start + 10)
+    result.extra["lens"] = {"model": "fisheye-equidistant", "focal_px": 300.0,
+                            "undistorted_video": write(tmp_path / "shot.undistorted.mp4", 10),
+                            "undistorted_first_frame": start}
+    built = build_take(bpy.context, result, BuildOptions(frame_offset=1))
+    (background,) = built.camera.data.background_images
+    assert Path(background.clip.filepath).name == "shot.undistorted.mp4" and background.clip.frame_start == 1 + start
+    Path(result.extra["lens"]["undistorted_video"]).unlink()
+    assert build_module.background_video(result) == (result.source.video, 0)

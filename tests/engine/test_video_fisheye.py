@@ -9,7 +9,7 @@ import pytest
 
 from tram_engine.pipeline import ReconstructOptions, _fisheye_lens
 from tram_engine.video import open_frames
-from tram_engine.video.fisheye import FisheyeLens, lens_of, measure_fisheye
+from tram_engine.video.fisheye import FisheyeLens, lens_of, measure_fisheye, write_pinhole_video
 
 W, H = 640, 360
 
@@ -133,3 +133,18 @@ def test_a_result_names_the_lens_its_frames_were_undistorted_for():
     assert lens == FisheyeLens(301.5, (W / 2, H / 2))
     assert lens_of(SimpleNamespace(extra={"lens": {"model": "pinhole"}}, source=source)) is None
     assert lens_of(SimpleNamespace(extra={}, source=source)) is None
+
+
+def test_the_undistorted_range_is_written_as_a_video(tmp_path):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    source = _source(frames, lambda k: _through_fisheye(k, 300.0))
+    source = replace(source, fps=25.0, lens=FisheyeLens(300.0, (W / 2, H / 2)))
+    path = tmp_path / "shot.undistorted.mp4"
+    write_pinhole_video(source, 1, 4, path)
+    written = open_frames(path)
+    assert (written.frame_count, written.width, written.height, written.fps) == (3, W, H, 25.0)
+    (_, first), = list(written.frames(0, 1))
+    (_, expected), = list(source.frames(1, 2))
+    assert np.abs(first.astype(int) - expected).mean() < 3        # MPEG-4's loss only
+    assert not list(tmp_path.glob("*.partial*"))

@@ -168,9 +168,10 @@ def _build_camera(result, take, collection, options, created):
         lens_writer = ActionWriter(data, f"{name}_lens")
         created.add(lens_writer.action, f"{name}_lens")
         lens_writer.write("lens", frames, lens["lens"] * np.asarray(cam.focal_scale, dtype=np.float64), group="lens")
-    if options.background_video and src.video and os.path.isfile(src.video):
-        clip = created.add(bpy.data.movieclips.load(src.video), Path(src.video).name)
-        clip.frame_start = options.frame_offset
+    video, first = background_video(result)
+    if options.background_video and video:
+        clip = created.add(bpy.data.movieclips.load(video), Path(video).name)
+        clip.frame_start = options.frame_offset + first
         data.show_background_images = True
         bg = data.background_images.new()
         bg.source = "MOVIE_CLIP"
@@ -179,6 +180,17 @@ def _build_camera(result, take, collection, options, created):
         bg.display_depth = "BACK"
         bg.frame_method = "FIT"
     return obj
+
+
+def background_video(result) -> tuple[str | None, int]:
+    """(the video the camera matches, the video frame its first frame shows), or (None, 0): for
+    fisheye footage the undistorted copy the engine wrote, where it is still there."""
+    lens = result.extra.get("lens") if isinstance(result.extra, dict) else None
+    undistorted = lens.get("undistorted_video") if isinstance(lens, dict) else None
+    if undistorted and os.path.isfile(undistorted):
+        return undistorted, int(lens.get("undistorted_first_frame", 0))
+    video = result.source.video
+    return (video, 0) if video and os.path.isfile(video) else (None, 0)
 
 
 def _build_armature(context, person, take, collection, options, created):

@@ -153,3 +153,24 @@ def lens_of(result) -> FisheyeLens | None:
     if not isinstance(lens, dict) or lens.get("model") != "fisheye-equidistant":
         return None
     return FisheyeLens(float(lens["focal_px"]), (result.source.width / 2, result.source.height / 2))
+
+
+def write_pinhole_video(source, start: int, end: int, path) -> None:
+    """Frames [start, end) of a FrameSource with a lens, as undistorted, to an MPEG-4 file (written
+    aside and moved into place, so a failed run leaves no partial file)."""
+    import os
+
+    import cv2
+
+    path = str(path)
+    partial = path + ".partial.mp4"
+    writer = cv2.VideoWriter(partial, cv2.VideoWriter_fourcc(*"mp4v"), float(source.fps or 30.0),
+                             (source.width, source.height))
+    if not writer.isOpened():
+        raise OSError(f"{path}: OpenCV cannot write an MPEG-4 video here")
+    try:
+        for _, img in source.frames(start, end):
+            writer.write(img)
+    finally:
+        writer.release()
+    os.replace(partial, path)
