@@ -201,7 +201,13 @@ def test_inspect_summary(tmp_path, rng):
     assert "29.970 fps, filmed at 240)" in text and "the footage fits" not in text
     result.extra["camera_stats"] = {"focal_consistent_px": [432.3, 1008.7], "focal_consistent_open": [True, False]}
     text = format_summary(summarize(load_result(save_result(result, tmp_path / "loose.npz"))))
-    assert "; the footage fits <=432 to 1009 px" in text
+    assert "; the footage fits <=432 to 1009 px" in text and "lens      " not in text
+    result.extra["lens"] = {"model": "fisheye-equidistant", "focal_px": 306.8, "focal_source": "plumb-line",
+                            "undistorted_video": "/takes/shot.undistorted.mp4", "undistorted_first_frame": 5}
+    summary = summarize(load_result(save_result(result, tmp_path / "fisheye.npz")))
+    assert summary["lens"]["undistorted_first_frame"] == 5
+    assert ("lens      fisheye (equidistant), 306.8 px (plumb-line); undistorted frames in "
+            "/takes/shot.undistorted.mp4") in format_summary(summary)
 
 
 def test_cli_inspect(tmp_path, rng, capsys):

@@ -40,6 +40,7 @@ def summarize(result: Result) -> dict:
         "focal_consistent_px": stats.get("focal_consistent_px"),
         "focal_consistent_open": stats.get("focal_consistent_open"),
         "zoom": None if c.focal_scale is None else [float(np.min(c.focal_scale)), float(np.max(c.focal_scale))],
+        "lens": result.extra.get("lens") if isinstance(result.extra, dict) else None,
         "camera_static": c.static,
         "camera_valid_frames": int(np.count_nonzero(c.valid)),
         "camera_path_m": path_length,
@@ -61,6 +62,14 @@ def _consistent(summary: dict) -> str:
             f"{'>=' if open_ends[1] else ''}{span[1]:.0f} px")
 
 
+def _lens_line(summary: dict) -> list[str]:
+    lens = summary.get("lens") or {}
+    if lens.get("model") != "fisheye-equidistant":
+        return []
+    copy = f"; undistorted frames in {lens['undistorted_video']}" if lens.get("undistorted_video") else ""
+    return [f"lens      fisheye (equidistant), {lens['focal_px']:.1f} px ({lens.get('focal_source', '?')}){copy}"]
+
+
 def format_summary(summary: dict) -> str:
     lines = [
         f"take      {summary['take'] or '-'}",
@@ -71,6 +80,7 @@ def format_summary(summary: dict) -> str:
         f"focal     fx {summary['focal_px'][0]:.1f} px, fy {summary['focal_px'][1]:.1f} px ({summary['focal_source']})"
         + _consistent(summary)
         + (f"; zooms {summary['zoom'][0]:.2f}-{summary['zoom'][1]:.2f}x of that" if summary.get("zoom") else ""),
+        *_lens_line(summary),
         f"camera    {'static' if summary['camera_static'] else 'moving'}, path {summary['camera_path_m']:.2f} m, "
         f"{summary['camera_valid_frames']}/{summary['frames']} frames with a pose",
         f"scale     {summary['scale']:.4f} ({summary['scale_source']})",
