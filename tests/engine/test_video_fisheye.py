@@ -148,3 +148,13 @@ def test_the_undistorted_range_is_written_as_a_video(tmp_path):
     (_, expected), = list(source.frames(1, 2))
     assert np.abs(first.astype(int) - expected).mean() < 3        # MPEG-4's loss only
     assert not list(tmp_path.glob("*.partial*"))
+
+
+def test_frames_past_what_the_video_holds_are_left_out_of_the_measure(tmp_path):
+    from tram_engine.video.fisheye import sample_frames
+
+    source = _source(tmp_path, lambda k: _through_fisheye(k, 300.0))
+    source.frame_count = 8                      # three more than there are, as a container may claim
+    source.files = source.files + [tmp_path / "missing.png"] * 3
+    assert len(sample_frames(source, 0, 8)) == 3       # of frames 0, 2, 4, 5 and 7, the first three exist
+    assert measure_fisheye([]).focal is None

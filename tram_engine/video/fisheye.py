@@ -113,7 +113,7 @@ def measure_fisheye(frames: list[np.ndarray]) -> PlumbLine:
     import cv2
 
     if not frames:
-        raise ValueError("no frames to measure the lens on")
+        return PlumbLine(None, 1.0, 0)
     H, W = frames[0].shape[:2]
     scale = min(1.0, WORK_LONG_SIDE / max(W, H))
     pieces = []
@@ -142,9 +142,17 @@ def measure_fisheye(frames: list[np.ndarray]) -> PlumbLine:
 
 
 def sample_frames(source, start: int, end: int, count: int = 5) -> list[np.ndarray]:
-    """`count` frames spread over [start, end) of a tram_engine.video FrameSource, as decoded."""
-    wanted = sorted(set(np.linspace(start, end - 1, count).round().astype(int).tolist()))
-    return [img for i in wanted for _, img in source.frames(i, i + 1)]
+    """`count` frames spread over [start, end) of a tram_engine.video FrameSource, as decoded; a frame
+    that does not decode is left out (a container's frame count can overstate what it holds)."""
+    from .probe import VideoError
+
+    out = []
+    for i in sorted(set(np.linspace(start, end - 1, count).round().astype(int).tolist())):
+        try:
+            out += [img for _, img in source.frames(i, i + 1)]
+        except VideoError:
+            continue
+    return out
 
 
 def lens_of(result) -> FisheyeLens | None:
