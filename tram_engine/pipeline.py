@@ -276,8 +276,8 @@ def _fisheye_lens(source, start: int, end: int, options: ReconstructOptions, foc
         info = {"model": "pinhole", "plumb_line_focal_px": measured.focal, "plumb_line_ratio": measured.ratio}
         return None, info, [
             f"straight lines in the picture bend as through a fisheye lens (undistorted at {measured.focal:.0f} px "
-            f"they come out {1 - measured.ratio:.0%} straighter): if it is one, give --fisheye, or the camera, the "
-            "floor and the people's depth are bent with it"]
+            f"they come out {1 - measured.ratio:.0%} straighter): if it is one, give --fisheye (in Blender, Lens: "
+            "Fisheye), or the camera, the floor and the people's depth are bent with it"]
     if focal is not None:
         raise ValueError("--fisheye takes the fisheye's own focal (--fisheye PX): give it instead of "
                          "--focal, --fov or --lens")
