@@ -138,14 +138,15 @@ def reconstruct(video: str | Path, output: str | Path, options: ReconstructOptio
         raise ValueError(f"{video}: frame range {start}..{end} is empty (the video has {source.frame_count} frames)")
     focal = focal_pixels(source.width, source.height, options.focal, options.fov, options.lens_mm,
                          options.sensor_width_mm)
+    if options.capture_fps is not None and not options.capture_fps > 0:
+        raise ValueError(f"--capture-fps {options.capture_fps:g}: the rate it was filmed at must be positive")
+    # After the checks of what was given: a bad option fails before the frames are read.
     lens, lens_info, lens_warnings = _fisheye_lens(source, start, end, options, focal)
     if lens is not None:
         source = replace(source, lens=lens)
         focal = lens.focal          # the undistorted picture's focal is the fisheye's
     for message in lens_warnings:
         reporter.warning(message)
-    if options.capture_fps is not None and not options.capture_fps > 0:
-        raise ValueError(f"--capture-fps {options.capture_fps:g}: the rate it was filmed at must be positive")
     output = Path(output)
     result_path = output if output.suffix == ".npz" else output.with_suffix(".npz")
     cache = Path(options.cache_dir) if options.cache_dir else result_path.parent / f"{result_path.stem}.tram-cache"

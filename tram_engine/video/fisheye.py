@@ -22,8 +22,9 @@ STRAIGHT = 0.02                 # a piece this straight (rms off its line / rms 
 OFF_CENTRE = 0.25               # pieces nearer the centre than this (of the long side) hardly bend: not judged
 MIN_PIECES = 30
 # The median piece must get this much straighter than in the picture as it is for the footage to be
-# called fisheye: 0.61-0.65 for a 300 px fisheye at 640 px (made from three pinhole clips) and the fisheye
-# boxing clip; 0.81-1.0 for the nine pinhole clips of people in ../shared/data and two renders.
+# called fisheye: 0.59-0.64 left for a 300 px fisheye at 640 px (made from three pinhole clips), 0.58 on
+# the fisheye boxing clip; 0.79-1.0 on the nine pinhole clips of people in ../shared/data and two renders
+# (mmpose_demo's 0.56 rests on 10 pieces, under MIN_PIECES).
 FISHEYE_RATIO = 0.7
 MAX_THETA = 1.45                # rays farther off the axis (83 degrees) have no useful pinhole picture
 
